@@ -55,13 +55,9 @@ from bokeh.models import ColumnDataSource
 from workbench.case import (ALBEDO_MODELS, ALBEDO_PROFILES, PARAMETER_ORDER, PARAMETERS,
                             SHADOW_MODELS, case_from_dict, case_to_dict, dump_case, load_case)
 from workbench.errors import InputError
-from workbench.serving import register_session, release_memory
+from workbench.serving import app_logger, memory_figures, register_session, release_memory
 
-log = logging.getLogger("workbench.app")
-if os.environ.get("WORKBENCH_LOG_LEVEL"):
-    # e.g. WORKBENCH_LOG_LEVEL=info: session counts and memory on the server's stderr
-    log.setLevel(os.environ["WORKBENCH_LOG_LEVEL"].upper())
-    log.addHandler(logging.StreamHandler())
+log = app_logger()      # WORKBENCH_LOG_LEVEL=info: session counts and memory on stderr
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "data"
@@ -1512,7 +1508,12 @@ def build_page():
     """The page of one session (called by ``panel serve`` per session)."""
     release_memory()        # what closed sessions left behind
     app = ReconApp()
-    log.info("new session: %d app sessions alive", register_session(app))
+    n = register_session(app)
+    if log.isEnabledFor(logging.INFO):
+        mem = memory_figures()
+        log.info("new session: %d app sessions alive; memory: RSS %.1f MB, malloc used %.1f MB, "
+                 "malloc free %.1f MB, Python blocks %d, traced %.2f MB", n, mem["rss_mb"],
+                 mem["malloc_used_mb"], mem["malloc_free_mb"], mem["python_blocks"], mem["traced_mb"])
     return app.template()
 
 

@@ -155,6 +155,12 @@ def test_report_numbers_match_the_parquet_rows(seeded, tmp_path):
         3 * max(d[c].std(ddof=1) for c in ("psi_err_deg", "alpha_err_deg", "phi_err_deg")), rel=1e-9)
     assert comp.loc["no-albedo", "rate_3sigma_deg_s"] == pytest.approx(
         3 * max(d[c].std(ddof=1) for c in ("wx_err_deg_s", "wy_err_deg_s", "wz_err_deg_s")), rel=1e-9)
+    # and over the fits that reached their noise floor (the ones an analyst keeps)
+    good = d[d.floor_reached]
+    assert comp.loc["no-albedo, floor reached", "n"] == len(good) >= 2
+    assert comp.loc["no-albedo, floor reached", "attitude_3sigma_deg"] == pytest.approx(
+        3 * max(good[c].std(ddof=1) for c in ("psi_err_deg", "alpha_err_deg", "phi_err_deg")), rel=1e-9)
+    assert comp.loc["no-albedo, floor reached", "published_attitude_3sigma_deg"] == 12.0
     # the published values stand next to ours (DESIGN section 1)
     assert comp.loc["no-albedo", "published_attitude_3sigma_deg"] == 12.0
     assert comp.loc["no-albedo", "published_rate_3sigma_deg_s"] == 0.075

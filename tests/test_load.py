@@ -8,10 +8,11 @@ every run finishes; each page's Result JSON names its own upload and equals,
 bit for bit, the library's own fit of that file with the settings recorded in
 the JSON (so no session saw another's data); after the pages close, the
 server destroys the five sessions: a probe session finds itself the only
-app session alive (after each of two rounds of five). The server's resident
-memory after each round is recorded, not asserted (see the end of the test).
-The figures, with the per-session fit time against a single session, go to
-test-artifacts/load_figures.txt.
+app session alive (after each of two rounds of five), and the memory in use
+(Python's live blocks, malloc's bytes in use) is back at its warm-up level.
+The server's resident memory is recorded, not asserted (see the end of the
+test). The figures, with the per-session fit time against a single session,
+go to test-artifacts/load_figures.txt.
 """
 
 import json
@@ -113,20 +114,25 @@ def run_round(browser, url, uploads, seed0):
     return pages, t0
 
 
+MEMORY_LINE = re.compile(r"new session: (\d+) app sessions alive; memory: RSS ([\d.]+) MB, "
+                         r"malloc used ([\d.]+) MB, malloc free ([\d.]+) MB, Python blocks (\d+)")
+
+
 def close_and_probe(browser, server, pages):
     """Close the pages, then open a probe page: the app, on a new session,
-    collects garbage, trims the heap and logs how many app sessions are alive."""
+    collects garbage, trims the heap and logs how many app sessions are alive
+    and its memory (``workbench.serving.memory_figures``) at that moment."""
     for ctx, _ in pages:
         ctx.close()
     time.sleep(5.0)          # the sessions are cleaned up (1 s lifetime, checked every 1 s)
     ctx = browser.new_context()
     pg = ctx.new_page()
     open_app(pg, server["url"])
-    alive = int(re.findall(r"new session: (\d+) app sessions alive",
-                           server["log"].read_text(errors="replace"))[-1])
+    m = MEMORY_LINE.findall(server["log"].read_text(errors="replace"))[-1]
     ctx.close()
     time.sleep(5.0)
-    return alive, rss_mb(server["proc"].pid)
+    return {"alive": int(m[0]), "rss_mb": float(m[1]), "malloc_used_mb": float(m[2]),
+            "malloc_free_mb": float(m[3]), "python_blocks": int(m[4])}
 
 
 def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp_path):
@@ -147,7 +153,7 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
             pg.get_by_role("button", name="▶ Run fit").click()
             wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=300)
             single_s = time.monotonic() - t0
-            alive0, base_mb = close_and_probe(browser, server, [(ctx, pg)])
+            warm = close_and_probe(browser, server, [(ctx, pg)])
 
             # round 1: five at once, each result checked below
             pages, t0 = run_round(browser, server["url"], uploads, seed0=10)
@@ -162,21 +168,22 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
                 peak_mb = max(peak_mb, rss_mb(pid))
                 docs.append(result_json(pg))
             all_s = time.monotonic() - t0
-            alive1, round1_mb = close_and_probe(browser, server, pages)
+            round1 = close_and_probe(browser, server, pages)
 
             # round 2: five more; a leak per session would show as growth over round 1
             pages, _ = run_round(browser, server["url"], uploads, seed0=20)
             for _, pg in pages:
                 wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=900)
             peak_mb = max(peak_mb, rss_mb(pid))
-            alive2, round2_mb = close_and_probe(browser, server, pages)
+            round2 = close_and_probe(browser, server, pages)
         finally:
             browser.close()
+    probes = {"warm-up": warm, "round 1": round1, "round 2": round2}
     figures = (f"single session fit {single_s:.1f} s; {N_SESSIONS} at once: {all_s:.1f} s in all, "
-               f"{all_s / N_SESSIONS:.1f} s per session; server RSS {base_mb:.0f} MB after the "
-               f"single warm-up session, peak {peak_mb:.0f} MB, {round1_mb:.0f} MB after round 1 "
-               f"({N_SESSIONS} sessions) closed, {round2_mb:.0f} MB after round 2 closed; app sessions "
-               f"alive with one probe page open: {alive0}, {alive1}, {alive2}")
+               f"{all_s / N_SESSIONS:.1f} s per session; server RSS peak {peak_mb:.0f} MB; after "
+               + "; ".join(f"{k} closed: RSS {v['rss_mb']:.0f} MB, malloc used {v['malloc_used_mb']:.1f} MB, "
+                           f"malloc free {v['malloc_free_mb']:.1f} MB, Python blocks {v['python_blocks']}, "
+                           f"app sessions alive {v['alive']}" for k, v in probes.items()))
     print(figures)
     ARTIFACTS.mkdir(exist_ok=True)
     (ARTIFACTS / "load_figures.txt").write_text(figures + "\n")
@@ -191,16 +198,23 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
     assert len({d["J"] for d in docs}) == N_SESSIONS
     # every closed session's app object was released (the registry lives in
     # workbench.serving, imported once per server process, so it sees them all)
-    assert (alive0, alive1, alive2) == (1, 1, 1), "closed sessions still alive"
+    assert [v["alive"] for v in probes.values()] == [1, 1, 1], "closed sessions still alive"
     # the session-destroyed callbacks ran (Bokeh clears the app script's
     # globals before calling them; a failing one is only logged)
     failed = [ln for ln in server["log"].read_text(errors="replace").splitlines()
               if "on_session_destroyed callback" in ln]
     assert not failed, failed[0]
-    # Memory is recorded, not asserted (issue 10 keeps it open). Measured with
-    # this test and two probe runs of 2 x 5 sessions: 366 MB after the warm-up
-    # session, 400-414 MB after the first round of five closed, then -1, +4 and
-    # +12 MB more after the second round, with every closed session released
-    # (above). Not yet told apart: glibc keeping the fit threads' arenas
-    # (MALLOC_ARENA_MAX=2 lowered the plateau by about 13 MB) and a slow leak.
-    assert peak_mb >= base_mb
+    # What the closed sessions made is all given back: the memory in use
+    # returns to the warm-up level. Python's small objects (one open session
+    # holds about 50 000 blocks, measured: 1.47 M blocks with five open
+    # against 1.23 M with none) within 10 000 blocks, and malloc's bytes in
+    # use (numpy buffers, larger objects) within 3 MB. The RSS is recorded
+    # only: it stays some 30-50 MB above the warm-up level after the first
+    # round and may grow a little with the second, matching the bytes malloc
+    # keeps on its free lists (measured: 6.8, 24.5, 42.8 MB free after the
+    # three probes while 75.3-75.5 MB were in use), not live objects.
+    for k in ("round 1", "round 2"):
+        grown = probes[k]["python_blocks"] - warm["python_blocks"]
+        assert grown < 10_000, f"{grown} more Python blocks alive after {k} closed than at warm-up"
+        grown = probes[k]["malloc_used_mb"] - warm["malloc_used_mb"]
+        assert grown < 3.0, f"{grown:.1f} MB more malloc'd memory in use after {k} closed"

@@ -928,7 +928,11 @@ def comparison(df, method="solar"):
     Attitude: the largest 3 sigma of the three Euler-angle errors; rate:
     the largest 3 sigma of the three rate components (the published figures
     give M and sigma per angle and per component; the text quotes one 3-sigma
-    value for each kind).
+    value for each kind). Each variant has a row over all its runs and one
+    over the runs whose fit reached its noise floor (``"<variant>, floor
+    reached"``): a fit that did not is flagged to the analyst as a miss (a
+    local minimum), so the second row is the accuracy of the fits one would
+    accept.
 
     Returns
     -------
@@ -938,16 +942,22 @@ def comparison(df, method="solar"):
         published_rate_3sigma_deg_s``.
     """
     import pandas as pd
-    s = summarise(df)
     pub = STUDIES[method].published if method in STUDIES else {}
+    parts = [(v, v, d) for v, d in df.groupby("variant", sort=False)]
+    if "floor_reached" in df:
+        parts += [(f"{v}, floor reached", v, d[d.floor_reached.astype(bool)])
+                  for v, d in df.groupby("variant", sort=False)]
     rows = []
-    for variant, d in s.groupby("variant", sort=False):
-        by = d.set_index("quantity")
+    for label, variant, d in parts:
+        by = summarise(d).set_index("quantity") if len(d) else None
+
+        def three(cols):
+            return float(by.loc[list(cols), "three_sigma"].max()) if by is not None else math.nan
         rows.append({
-            "variant": variant, "n": int(by["n"].max()),
-            "attitude_3sigma_deg": float(by.loc[list(ANGLE_ERRORS), "three_sigma"].max()),
-            "rate_3sigma_deg_s": float(by.loc[list(RATE_ERRORS), "three_sigma"].max()),
-            "att_t0_3sigma_deg": float(by.loc["att_t0_deg", "three_sigma"]),
+            "variant": label, "n": int(len(d)),
+            "attitude_3sigma_deg": three(ANGLE_ERRORS),
+            "rate_3sigma_deg_s": three(RATE_ERRORS),
+            "att_t0_3sigma_deg": three(["att_t0_deg"]),
             "published_attitude_3sigma_deg": pub.get(variant, {}).get("attitude_3sigma_deg", math.nan),
             "published_rate_3sigma_deg_s": pub.get(variant, {}).get("rate_3sigma_deg_s", math.nan),
         })
@@ -998,13 +1008,13 @@ def report(path, out_dir=None):
 
 def format_comparison(comp):
     """The comparison table as text (printed by ``workbench report``)."""
-    lines = [f"{'variant':<12} {'runs':>5} {'attitude 3s':>12} {'published':>10} "
+    lines = [f"{'variant':<26} {'runs':>5} {'attitude 3s':>12} {'published':>10} "
              f"{'rate 3s':>10} {'published':>10} {'q-dist 3s':>10}",
-             f"{'':<12} {'':>5} {'deg':>12} {'deg':>10} {'deg/s':>10} {'deg/s':>10} {'deg':>10}"]
+             f"{'':<26} {'':>5} {'deg':>12} {'deg':>10} {'deg/s':>10} {'deg/s':>10} {'deg':>10}"]
     for r in comp.itertuples():
         def f(x, p):
             return "-" if not np.isfinite(x) else f"{x:.{p}f}"
-        lines.append(f"{r.variant:<12} {r.n:>5} {f(r.attitude_3sigma_deg, 3):>12} "
+        lines.append(f"{r.variant:<26} {r.n:>5} {f(r.attitude_3sigma_deg, 3):>12} "
                      f"{f(r.published_attitude_3sigma_deg, 1):>10} {f(r.rate_3sigma_deg_s, 5):>10} "
                      f"{f(r.published_rate_3sigma_deg_s, 3):>10} {f(r.att_t0_3sigma_deg, 3):>10}")
     return "\n".join(lines)

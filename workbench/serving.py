@@ -9,7 +9,32 @@ imported once per process.
 
 import ctypes
 import gc
+import logging
+import os
+import sys
+import tracemalloc
 import weakref
+from pathlib import Path
+
+
+def app_logger(name="workbench.app"):
+    """The app's logger; with ``WORKBENCH_LOG_LEVEL`` set (e.g. ``info``) it
+    writes to stderr.
+
+    The handler is added once per process: the app script runs again for
+    every session, and a handler added there each time would repeat every
+    line once per session ever opened (and keep them all).
+    """
+    log = logging.getLogger(name)
+    level = os.environ.get("WORKBENCH_LOG_LEVEL", "").upper()
+    if level and not any(getattr(h, "workbench", False) for h in log.handlers):
+        if isinstance(logging.getLevelName(level), int):
+            log.setLevel(level)
+        handler = logging.StreamHandler()
+        handler.workbench = True
+        log.addHandler(handler)
+    return log
+
 
 #: The live app sessions of this process (weak: a closed session's app goes away).
 _LIVE = weakref.WeakSet()
@@ -39,3 +64,55 @@ def release_memory():
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
         pass
+
+
+class _MallInfo2(ctypes.Structure):
+    # glibc's struct mallinfo2 (malloc.h, glibc >= 2.33): all size_t
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                              "usmblks", "fsmblks", "uordblks", "fordblks",
+                                              "keepcost")]
+
+
+def _mallinfo2():
+    try:
+        f = ctypes.CDLL("libc.so.6").mallinfo2
+    except (OSError, AttributeError):
+        return None
+    f.restype = _MallInfo2
+    return f()
+
+
+def memory_figures():
+    """The server process's memory now, MB.
+
+    Returns
+    -------
+    dict
+        ``rss_mb``: resident set size (``/proc/self/status``);
+        ``malloc_used_mb``: bytes handed out by glibc malloc and not freed
+        (``mallinfo2``: ``uordblks + hblkhd``; numpy's array buffers and
+        Python objects above 512 bytes); ``malloc_free_mb``: freed bytes
+        on glibc's free lists (``fordblks``), held by nothing (``malloc_trim``
+        gives their whole pages back to the OS, the rest stays resident); ``python_blocks``: Python's small objects alive
+        (``sys.getallocatedblocks``); ``traced_mb``: bytes allocated since
+        tracing started and still alive (``python -X tracemalloc=1``). A
+        figure that is not available here is NaN. The used and traced
+        figures return to their level when what a session made is all
+        released; the RSS need not, as the allocators keep some freed
+        memory mapped (a high-water mark, not a leak).
+    """
+    nan = float("nan")
+    rss = nan
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    mi = _mallinfo2()
+    traced = tracemalloc.get_traced_memory()[0] / 2**20 if tracemalloc.is_tracing() else nan
+    return {"rss_mb": rss,
+            "malloc_used_mb": (mi.uordblks + mi.hblkhd) / 2**20 if mi else nan,
+            "malloc_free_mb": mi.fordblks / 2**20 if mi else nan,
+            "python_blocks": sys.getallocatedblocks(),
+            "traced_mb": traced}
