@@ -27,6 +27,8 @@ from pathlib import Path
 
 import pytest
 
+from workbench.serving import rss_mb
+
 from test_app_browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, fast_settings, open_app, upload, wait_text
 
 pytestmark = pytest.mark.browser
@@ -34,13 +36,6 @@ pytestmark = pytest.mark.browser
 ROOT = Path(__file__).resolve().parents[1]
 N_SESSIONS = 5
 SETTINGS = {"Max generations": 150}
-
-
-def rss_mb(pid):
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    raise AssertionError("no VmRSS")
 
 
 @pytest.fixture(scope="module")

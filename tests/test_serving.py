@@ -24,7 +24,6 @@ def test_registry_counts_live_apps_and_forgets_released_ones():
     assert serving.live_sessions() == n0
 
 
-
 def test_app_logger_adds_its_handler_once_per_process(monkeypatch):
     # the app script runs once per session: a handler per run would repeat each line
     monkeypatch.setenv("WORKBENCH_LOG_LEVEL", "info")

@@ -8,6 +8,7 @@ imported once per process.
 """
 
 import ctypes
+import functools
 import gc
 import logging
 import os
@@ -60,10 +61,29 @@ def release_memory():
     ``malloc_trim(0)`` returns those pages (glibc only; elsewhere a no-op).
     """
     gc.collect()
+    libc = _libc()
+    if libc is not None and hasattr(libc, "malloc_trim"):
+        libc.malloc_trim(0)
+
+
+@functools.cache
+def _libc():
+    """glibc, loaded once (None where there is none)."""
     try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
+        return ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+
+
+def rss_mb(pid="self"):
+    """Resident set size of a process, MB, from ``/proc/<pid>/status`` (NaN where there is none)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
         pass
+    return float("nan")
 
 
 class _MallInfo2(ctypes.Structure):
@@ -74,9 +94,8 @@ class _MallInfo2(ctypes.Structure):
 
 
 def _mallinfo2():
-    try:
-        f = ctypes.CDLL("libc.so.6").mallinfo2
-    except (OSError, AttributeError):
+    f = getattr(_libc(), "mallinfo2", None)
+    if f is None:
         return None
     f.restype = _MallInfo2
     return f()
@@ -102,16 +121,9 @@ def memory_figures():
         memory mapped (a high-water mark, not a leak).
     """
     nan = float("nan")
-    rss = nan
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                rss = int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
     mi = _mallinfo2()
     traced = tracemalloc.get_traced_memory()[0] / 2**20 if tracemalloc.is_tracing() else nan
-    return {"rss_mb": rss,
+    return {"rss_mb": rss_mb(),
             "malloc_used_mb": (mi.uordblks + mi.hblkhd) / 2**20 if mi else nan,
             "malloc_free_mb": mi.fordblks / 2**20 if mi else nan,
             "python_blocks": sys.getallocatedblocks(),
