@@ -55,7 +55,8 @@ from bokeh.models import ColumnDataSource
 from workbench.case import (ALBEDO_MODELS, ALBEDO_PROFILES, PARAMETER_ORDER, PARAMETERS,
                             SHADOW_MODELS, case_from_dict, case_to_dict, dump_case, load_case)
 from workbench.errors import InputError
-from workbench.serving import app_logger, memory_figures, register_session, release_memory
+from workbench.serving import (app_logger, memory_figures, register_session, release_memory,
+                               warn_if_allocator_untuned)
 
 log = app_logger()      # WORKBENCH_LOG_LEVEL=info: session counts and memory on stderr
 
@@ -1507,6 +1508,7 @@ class CampaignTab:
 def build_page():
     """The page of one session (called by ``panel serve`` per session)."""
     release_memory()        # what closed sessions left behind
+    warn_if_allocator_untuned(log)
     app = ReconApp()
     n = register_session(app)
     if log.isEnabledFor(logging.INFO):

@@ -5,5 +5,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 PORT=${PORT:-5006}
 echo "open http://127.0.0.1:${PORT}/recon"
-exec .venv/bin/panel serve apps/recon.py --address 127.0.0.1 --port "$PORT" \
-  --allow-websocket-origin="127.0.0.1:${PORT}" --allow-websocket-origin="localhost:${PORT}"
+# `workbench serve`: panel serve apps/recon.py on 127.0.0.1 with the allocator
+# settings under which the memory of closed sessions goes back to the OS
+exec .venv/bin/workbench serve --port "$PORT"

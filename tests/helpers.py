@@ -1,7 +1,13 @@
 """Assertions and fixtures' building blocks shared by several test files."""
 
 import importlib.util
+import os
+import socket
+import subprocess
 import sys
+import time
+import urllib.request
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -9,6 +15,44 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 #: The method-S Monte Carlo case (data/aist-like/montecarlo.toml).
 STUDY_CASE = ROOT / "data" / "aist-like" / "montecarlo.toml"
+
+
+def free_port():
+    """A TCP port free on 127.0.0.1 now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def served_app(log, env=None, panel_args=("--liveness",), port=None):
+    """``workbench serve`` (the app as README starts it) on a free 127.0.0.1
+    port, its output in ``log``; yields ``{"url", "proc", "port", "log"}``
+    once its liveness endpoint answers (which creates no app session) and
+    stops it afterwards. ``env`` replaces the environment (default: ours)."""
+    port = port or free_port()
+    env = dict(os.environ if env is None else env)
+    env.setdefault("WORKBENCH_VISER_PORT", str(port + 1))
+    cmd = [sys.executable, "-m", "workbench", "serve", "--port", str(port), "--", *panel_args]
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/liveness", timeout=5):
+                    break
+            except OSError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"workbench serve did not start: {Path(log).read_text()[-2000:]}")
+                time.sleep(0.3)
+        yield {"url": f"http://127.0.0.1:{port}/recon", "proc": proc, "port": port, "log": Path(log)}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
 
 
 def load_app_module(name):

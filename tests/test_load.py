@@ -1,34 +1,32 @@
 """Load (issue 10): five browser sessions fitting at once on one app server.
 
-A dedicated ``panel serve apps/recon.py`` (so its memory is this test's
-alone) with short session clean-up times. Five headless-chromium pages each
+A dedicated server started as README says, ``workbench serve`` (``panel
+serve apps/recon.py`` with the allocator settings of
+``workbench.serving.SERVER_ALLOCATOR_ENV``; its memory is this test's
+alone), with short session clean-up times. Five headless-chromium pages each
 upload their own telemetry (the sample case simulated with five noise
 seeds), type the same small fit settings and run at the same time. Checked:
 every run finishes; each page's Result JSON names its own upload and equals,
 bit for bit, the library's own fit of that file with the settings recorded in
 the JSON (so no session saw another's data); after the pages close, the
 server destroys the five sessions: a probe session finds itself the only
-app session alive (after each of two rounds of five), and the memory in use
-(Python's live blocks, malloc's bytes in use) is back at its warm-up level.
-The server's resident memory is recorded, not asserted (see the end of the
-test). The figures, with the per-session fit time against a single session,
+app session alive (after each of two rounds of five), and the server's
+memory, both in use (malloc's bytes) and resident (RSS), is back at its
+level after a warm-up session. The figures, with the per-session fit time against a single session,
 go to test-artifacts/load_figures.txt.
 """
 
 import json
 import os
 import re
-import socket
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from workbench.serving import rss_mb
 
+from helpers import served_app
 from test_app_browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, fast_settings, open_app, upload, wait_text
 
 pytestmark = pytest.mark.browser
@@ -40,33 +38,11 @@ SETTINGS = {"Max generations": 150}
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     log = tmp_path_factory.mktemp("load") / "serve.log"
-    cmd = [sys.executable, "-m", "panel", "serve", str(ROOT / "apps" / "recon.py"),
-           "--address", "127.0.0.1", "--port", str(port), f"--allow-websocket-origin=127.0.0.1:{port}",
-           "--liveness", "--check-unused-sessions", "1000", "--unused-session-lifetime", "1000"]
-    env = dict(os.environ, BOKEH_LOG_LEVEL="info", WORKBENCH_LOG_LEVEL="info",
-               WORKBENCH_VISER_PORT=str(port + 1))
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/liveness", timeout=5):
-                break
-        except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                proc.kill()
-                pytest.fail(f"panel serve did not start: {log.read_text()[-2000:]}")
-            time.sleep(0.3)
-    yield {"url": f"http://127.0.0.1:{port}/recon", "proc": proc, "log": log}
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    env = dict(os.environ, BOKEH_LOG_LEVEL="info", WORKBENCH_LOG_LEVEL="info")
+    with served_app(log, env, panel_args=["--liveness", "--check-unused-sessions", "1000",
+                                          "--unused-session-lifetime", "1000"]) as srv:
+        yield srv
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +92,9 @@ MEMORY_LINE = re.compile(r"new session: (\d+) app sessions alive; memory: RSS ([
 def close_and_probe(browser, server, pages):
     """Close the pages, then open a probe page: the app, on a new session,
     collects garbage, trims the heap and logs how many app sessions are alive
-    and its memory (``workbench.serving.memory_figures``) at that moment."""
+    and its memory (``workbench.serving.memory_figures``) at that moment.
+    The probe closes in turn, and the server's RSS is read once it is gone
+    (its clean-up trims the heap again)."""
     for ctx, _ in pages:
         ctx.close()
     time.sleep(5.0)          # the sessions are cleaned up (1 s lifetime, checked every 1 s)
@@ -126,8 +104,8 @@ def close_and_probe(browser, server, pages):
     m = MEMORY_LINE.findall(server["log"].read_text(errors="replace"))[-1]
     ctx.close()
     time.sleep(5.0)
-    return {"alive": int(m[0]), "rss_mb": float(m[1]), "malloc_used_mb": float(m[2]),
-            "malloc_free_mb": float(m[3]), "python_blocks": int(m[4])}
+    return {"alive": int(m[0]), "rss_mb": rss_mb(server["proc"].pid), "malloc_used_mb": float(m[2]),
+            "malloc_free_mb": float(m[3])}
 
 
 def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp_path):
@@ -177,7 +155,7 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
     figures = (f"single session fit {single_s:.1f} s; {N_SESSIONS} at once: {all_s:.1f} s in all, "
                f"{all_s / N_SESSIONS:.1f} s per session; server RSS peak {peak_mb:.0f} MB; after "
                + "; ".join(f"{k} closed: RSS {v['rss_mb']:.0f} MB, malloc used {v['malloc_used_mb']:.1f} MB, "
-                           f"malloc free {v['malloc_free_mb']:.1f} MB, Python blocks {v['python_blocks']}, "
+                           f"malloc free {v['malloc_free_mb']:.1f} MB, "
                            f"app sessions alive {v['alive']}" for k, v in probes.items()))
     print(figures)
     ARTIFACTS.mkdir(exist_ok=True)
@@ -199,17 +177,17 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
     failed = [ln for ln in server["log"].read_text(errors="replace").splitlines()
               if "on_session_destroyed callback" in ln]
     assert not failed, failed[0]
-    # What the closed sessions made is all given back: the memory in use
-    # returns to the warm-up level. Python's small objects (one open session
-    # holds about 50 000 blocks, measured: 1.47 M blocks with five open
-    # against 1.23 M with none) within 10 000 blocks, and malloc's bytes in
-    # use (numpy buffers, larger objects) within 3 MB. The RSS is recorded
-    # only: it stays some 30-50 MB above the warm-up level after the first
-    # round and may grow a little with the second, matching the bytes malloc
-    # keeps on its free lists (measured: 6.8, 24.5, 42.8 MB free after the
-    # three probes while 75.3-75.5 MB were in use), not live objects.
+    # What the closed sessions made is all given back. In use: malloc's
+    # bytes (under PYTHONMALLOC=malloc every Python object and numpy buffer)
+    # within 3 MB of the warm-up level (five open sessions hold some 27 MB
+    # more, measured). Resident: within 10 MB (4-5 MB measured after either
+    # round; with the default allocators 47-53 MB, with PYTHONMALLOC alone
+    # 14-21 MB: memory freed but kept mapped by the allocators;
+    # benchmarks/serve_memory.py).
+    env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    assert b"PYTHONMALLOC=malloc" in env, "the server runs without workbench serve's allocator settings"
     for k in ("round 1", "round 2"):
-        grown = probes[k]["python_blocks"] - warm["python_blocks"]
-        assert grown < 10_000, f"{grown} more Python blocks alive after {k} closed than at warm-up"
         grown = probes[k]["malloc_used_mb"] - warm["malloc_used_mb"]
         assert grown < 3.0, f"{grown:.1f} MB more malloc'd memory in use after {k} closed"
+        grown = probes[k]["rss_mb"] - warm["rss_mb"]
+        assert grown < 10.0, f"the server's RSS is {grown:.1f} MB above warm-up after {k} closed"

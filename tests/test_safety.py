@@ -32,7 +32,11 @@ def test_no_eval_pickle_or_shell_in_the_code(path):
 
 
 def test_the_app_and_its_3d_server_bind_loopback_by_default():
+    # the app: run.sh starts `workbench serve` without --address, whose
+    # default is loopback (tests/test_serving.py starts it and reads the
+    # kernel's table of listening sockets)
     run = (ROOT / "scripts" / "run.sh").read_text()
-    assert "--address 127.0.0.1" in run
+    assert re.search(r"workbench serve --port \S+\s*$", run, re.M)
+    assert "--address" not in run
     viz = (ROOT / "workbench" / "viz3d.py").read_text()
     assert re.search(r'WORKBENCH_VISER_HOST"\s*,\s*"127\.0\.0\.1"', viz)

@@ -1,8 +1,13 @@
-"""workbench.serving: the served app's per-process session registry."""
+"""workbench.serving: the served app's per-process session registry, memory
+figures, and the `workbench serve` launcher."""
 
 import logging
 import math
+import os
 import tracemalloc
+from pathlib import Path
+
+from helpers import served_app
 
 from workbench import serving
 
@@ -58,3 +63,60 @@ def test_memory_figures_trace_what_is_held_not_what_is_mapped():
     assert held["rss_mb"] > 0
     if started:                          # not tracing: no traced figure
         assert math.isnan(serving.memory_figures()["traced_mb"])
+
+
+def test_server_command_binds_loopback_and_allows_only_its_own_origins():
+    cmd = serving.server_command("apps/recon.py", port=5107, origins=["lab.example:80"],
+                                 panel_args=["--liveness"])
+    assert cmd[1:5] == ["-m", "panel", "serve", "apps/recon.py"]
+    assert cmd[cmd.index("--address") + 1] == "127.0.0.1"
+    assert [a.split("=", 1)[1] for a in cmd if a.startswith("--allow-websocket-origin=")] == \
+        ["127.0.0.1:5107", "localhost:5107", "lab.example:80"]
+    assert cmd[-1] == "--liveness"
+    lan = serving.server_command("apps/recon.py", address="0.0.0.0", port=80)
+    assert "--allow-websocket-origin=localhost:80" not in lan
+
+
+def test_server_environment_adds_the_allocator_settings_and_keeps_the_users():
+    env = serving.server_environment({"MALLOC_ARENA_MAX": "4", "HOME": "/h"})
+    assert env["MALLOC_ARENA_MAX"] == "4" and env["HOME"] == "/h"
+    assert env["PYTHONMALLOC"] == "malloc" and env["MALLOC_MMAP_THRESHOLD_"] == "131072"
+    assert not serving.allocator_tuned(env)          # the user's arena count wins
+    assert serving.allocator_tuned(serving.server_environment({}))
+
+
+def _listening_addresses(port):
+    """(address, port) of the sockets listening on ``port``, from the kernel's
+    tables (/proc/net/tcp and tcp6: hex address, state 0A = LISTEN)."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            rows = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            local, state = row.split()[1], row.split()[3]
+            addr, p = local.split(":")
+            if state == "0A" and int(p, 16) == port:
+                found.add(addr)
+    return found
+
+
+def test_workbench_serve_binds_loopback_with_the_allocator_settings(tmp_path):
+    # started from an environment without the settings: serve adds them
+    env = {k: v for k, v in os.environ.items() if k not in serving.SERVER_ALLOCATOR_ENV}
+    with served_app(tmp_path / "serve.log", env) as srv:
+        pid = srv["proc"].pid
+        # 0100007F is 127.0.0.1 in the kernel's byte order; nothing on another address
+        assert _listening_addresses(srv["port"]) == {"0100007F"}
+        # serve exec'd panel (same pid) with the settings in its environment
+        assert b"panel" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        raw = Path(f"/proc/{pid}/environ").read_bytes().decode(errors="replace")
+        assert serving.allocator_tuned(dict(e.split("=", 1) for e in raw.split("\0") if "=" in e))
+
+
+def test_workbench_serve_refuses_a_bad_port_in_one_line(capsys):
+    from workbench.cli import main
+    assert main(["serve", "--port", "70000"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--port" in err and "70000" in err

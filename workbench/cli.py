@@ -200,6 +200,16 @@ def _add_campaign_commands(sub):
     r.add_argument("--out", type=Path, default=None, help="output folder (default: FILE_report beside the file)")
     r.set_defaults(func=cmd_report)
 
+    v = sub.add_parser("serve", help="serve the app (apps/recon.py) with the memory settings "
+                                     "of a long-running server")
+    v.add_argument("--address", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    v.add_argument("--port", type=int, default=5006, help="port (default 5006)")
+    v.add_argument("--allow-websocket-origin", dest="origins", action="append", default=[],
+                   metavar="HOST:PORT", help="a further origin the browser may connect from (repeatable)")
+    v.add_argument("panel_args", nargs=argparse.REMAINDER,
+                   help="after --: options passed to panel serve unchanged")
+    v.set_defaults(func=cmd_serve)
+
 
 def cmd_montecarlo(args):
     import math
@@ -249,6 +259,22 @@ def cmd_report(args):
     for f in rep["files"]:
         print(f"wrote {f}")
     return 0
+
+
+def cmd_serve(args):
+    import os
+    from .serving import server_command, server_environment
+    if not 0 < args.port < 65536:
+        raise InputError(f"must be a port number 1-65535, got {args.port}", "--port")
+    app = Path(__file__).resolve().parents[1] / "apps" / "recon.py"
+    if not app.is_file():
+        raise InputError(f"the app script is not at {app} (serve runs the app of a source checkout)",
+                         "serve")
+    extra = args.panel_args[1:] if args.panel_args[:1] == ["--"] else args.panel_args
+    cmd = server_command(app, args.address, args.port, args.origins, extra)
+    # exec: the server is this process (signals, exit status and pid are panel's),
+    # and the allocator settings are in place before its interpreter starts
+    os.execve(sys.executable, cmd, server_environment())
 
 
 def main(argv=None):

@@ -37,6 +37,72 @@ def app_logger(name="workbench.app"):
     return log
 
 
+#: Allocator settings for a long-running app server. They must be in the
+#: environment before the interpreter starts, so ``workbench serve`` sets
+#: them and then runs ``panel serve``. Measured by
+#: ``benchmarks/serve_memory.py`` (the load test's two rounds of five
+#: sessions fitting at once): the server's RSS after the sessions closed
+#: stood 47-53 MB above its level after a warm-up session with the default
+#: allocators, 14-21 MB with PYTHONMALLOC alone and 4-5 MB with all three.
+SERVER_ALLOCATOR_ENV = {
+    # Python's small-object allocator keeps a 1 MiB arena mapped while any
+    # object in it lives, and a closed session's objects share arenas with
+    # long-lived ones; glibc malloc gives free pages back (malloc_trim)
+    "PYTHONMALLOC": "malloc",
+    # a fixed threshold: buffers over 128 KiB are mmapped and unmapped on
+    # free (by default glibc raises it to up to 32 MiB after the first such
+    # free, and large buffers then fragment the heap)
+    "MALLOC_MMAP_THRESHOLD_": "131072",
+    # two malloc arenas instead of up to eight per core: fewer heaps for
+    # the fit threads to fragment
+    "MALLOC_ARENA_MAX": "2",
+}
+
+
+def server_environment(environ=None):
+    """``environ`` (default ``os.environ``) with the allocator settings of
+    `SERVER_ALLOCATOR_ENV` added; values already set there are kept."""
+    env = dict(os.environ if environ is None else environ)
+    for k, v in SERVER_ALLOCATOR_ENV.items():
+        env.setdefault(k, v)
+    return env
+
+
+def allocator_tuned(environ=None):
+    """Whether this process (or ``environ``) runs with `SERVER_ALLOCATOR_ENV`."""
+    env = os.environ if environ is None else environ
+    return all(env.get(k) == v for k, v in SERVER_ALLOCATOR_ENV.items())
+
+
+_WARNED = []
+
+
+def warn_if_allocator_untuned(log):
+    """Once per process: tell a server started without `SERVER_ALLOCATOR_ENV`
+    (plain ``panel serve``) that closed sessions' memory may stay with it."""
+    if not allocator_tuned() and not _WARNED:
+        _WARNED.append(True)
+        log.warning("served without the allocator settings of `workbench serve` (%s): memory "
+                    "that closed sessions freed may stay with this process",
+                    " ".join(f"{k}={v}" for k, v in SERVER_ALLOCATOR_ENV.items()))
+
+
+def server_command(app_path, address="127.0.0.1", port=5006, origins=(), panel_args=()):
+    """The ``panel serve`` command line for ``app_path``.
+
+    The server binds ``address`` (loopback unless told otherwise) and
+    accepts websocket connections from ``address:port``, from
+    ``localhost:port`` when bound to loopback, and from ``origins``.
+    ``panel_args`` are passed on unchanged.
+    """
+    allowed = [f"{address}:{port}"]
+    if address == "127.0.0.1":
+        allowed.append(f"localhost:{port}")
+    allowed += [o for o in origins if o not in allowed]
+    return [sys.executable, "-m", "panel", "serve", str(app_path), "--address", address,
+            "--port", str(port), *(f"--allow-websocket-origin={o}" for o in allowed), *panel_args]
+
+
 #: The live app sessions of this process (weak: a closed session's app goes away).
 _LIVE = weakref.WeakSet()
 
@@ -56,9 +122,8 @@ def live_sessions():
 def release_memory():
     """Collect garbage and give freed heap back to the OS.
 
-    Each fit runs in its own thread, and glibc gives each thread's
-    allocations their own arena, which it keeps mapped after a free;
-    ``malloc_trim(0)`` returns those pages (glibc only; elsewhere a no-op).
+    glibc keeps freed heap mapped; ``malloc_trim(0)`` returns its whole free
+    pages, in every arena (glibc only; elsewhere a no-op).
     """
     gc.collect()
     libc = _libc()
@@ -111,14 +176,17 @@ def memory_figures():
         ``malloc_used_mb``: bytes handed out by glibc malloc and not freed
         (``mallinfo2``: ``uordblks + hblkhd``; numpy's array buffers and
         Python objects above 512 bytes); ``malloc_free_mb``: freed bytes
-        on glibc's free lists (``fordblks``), held by nothing (``malloc_trim``
-        gives their whole pages back to the OS, the rest stays resident); ``python_blocks``: Python's small objects alive
-        (``sys.getallocatedblocks``); ``traced_mb``: bytes allocated since
+        on glibc's free lists (``fordblks``), held by nothing
+        (``malloc_trim`` gives their whole pages back to the OS, the rest
+        stays resident); ``python_blocks``: Python's small objects alive
+        (``sys.getallocatedblocks``; 0 under ``PYTHONMALLOC=malloc``, which
+        puts them in ``malloc_used_mb``); ``traced_mb``: bytes allocated since
         tracing started and still alive (``python -X tracemalloc=1``). A
         figure that is not available here is NaN. The used and traced
         figures return to their level when what a session made is all
-        released; the RSS need not, as the allocators keep some freed
-        memory mapped (a high-water mark, not a leak).
+        released; the RSS does too under `SERVER_ALLOCATOR_ENV`, while
+        with the default allocators some freed memory stays mapped (a
+        high-water mark, not a leak).
     """
     nan = float("nan")
     mi = _mallinfo2()
