@@ -84,16 +84,17 @@ def main():
     env.update(SETUPS[args.setup], WORKBENCH_VISER_PORT=str(port + 1))
     cmd = server_command(ROOT / "apps" / "recon.py", port=port, panel_args=[
         "--liveness", "--check-unused-sessions", "1000", "--unused-session-lifetime", "1000"])
-    log = open(tmp / "serve.log", "wb")
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
+    with open(tmp / "serve.log", "wb") as log:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
     try:
+        deadline = time.monotonic() + 60
         while True:
             try:
                 urllib.request.urlopen(f"http://127.0.0.1:{port}/liveness", timeout=5)
                 break
             except OSError:
-                if proc.poll() is not None:
-                    raise SystemExit(f"the server did not start: see {log.name}")
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise SystemExit(f"the server did not start: see {tmp / 'serve.log'}")
                 time.sleep(0.3)
         url = f"http://127.0.0.1:{port}/recon"
         print(f"setup {args.setup}: " + (" ".join(f"{k}={v}" for k, v in SETUPS[args.setup].items())
@@ -125,7 +126,11 @@ def main():
             browser.close()
     finally:
         proc.terminate()
-        proc.wait(10)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 if __name__ == "__main__":

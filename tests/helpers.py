@@ -28,8 +28,9 @@ def free_port():
 def served_app(log, env=None, panel_args=("--liveness",), port=None):
     """``workbench serve`` (the app as README starts it) on a free 127.0.0.1
     port, its output in ``log``; yields ``{"url", "proc", "port", "log"}``
-    once its liveness endpoint answers (which creates no app session) and
-    stops it afterwards. ``env`` replaces the environment (default: ours)."""
+    once its liveness endpoint answers (which creates no app session; so
+    ``panel_args`` must keep ``--liveness``) and stops it afterwards.
+    ``env`` replaces the environment (default: ours)."""
     port = port or free_port()
     env = dict(os.environ if env is None else env)
     env.setdefault("WORKBENCH_VISER_PORT", str(port + 1))
@@ -53,6 +54,7 @@ def served_app(log, env=None, panel_args=("--liveness",), port=None):
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait()
 
 
 def load_app_module(name):

@@ -7,6 +7,7 @@ import os
 import tracemalloc
 from pathlib import Path
 
+import pytest
 from helpers import served_app
 
 from workbench import serving
@@ -73,8 +74,11 @@ def test_server_command_binds_loopback_and_allows_only_its_own_origins():
     assert [a.split("=", 1)[1] for a in cmd if a.startswith("--allow-websocket-origin=")] == \
         ["127.0.0.1:5107", "localhost:5107", "lab.example:80"]
     assert cmd[-1] == "--liveness"
-    lan = serving.server_command("apps/recon.py", address="0.0.0.0", port=80)
-    assert "--allow-websocket-origin=localhost:80" not in lan
+    # every interface: only the origins named (no browser sends 0.0.0.0); IPv6 in brackets
+    lan = serving.server_command("apps/recon.py", address="0.0.0.0", port=80, origins=["lab:80"])
+    assert [a for a in lan if a.startswith("--allow")] == ["--allow-websocket-origin=lab:80"]
+    v6 = serving.server_command("apps/recon.py", address="::1", port=80)
+    assert [a for a in v6 if a.startswith("--allow")] == ["--allow-websocket-origin=[::1]:80"]
 
 
 def test_server_environment_adds_the_allocator_settings_and_keeps_the_users():
@@ -82,6 +86,7 @@ def test_server_environment_adds_the_allocator_settings_and_keeps_the_users():
     assert env["MALLOC_ARENA_MAX"] == "4" and env["HOME"] == "/h"
     assert env["PYTHONMALLOC"] == "malloc" and env["MALLOC_MMAP_THRESHOLD_"] == "131072"
     assert not serving.allocator_tuned(env)          # the user's arena count wins
+    assert serving.allocator_differences(env) == {"MALLOC_ARENA_MAX": "4"}
     assert serving.allocator_tuned(serving.server_environment({}))
 
 
@@ -115,8 +120,35 @@ def test_workbench_serve_binds_loopback_with_the_allocator_settings(tmp_path):
         assert serving.allocator_tuned(dict(e.split("=", 1) for e in raw.split("\0") if "=" in e))
 
 
-def test_workbench_serve_refuses_a_bad_port_in_one_line(capsys):
+@pytest.mark.parametrize("argv, named", [
+    (["--port", "70000"], "--port: must be a port number 1-65535, got 70000"),
+    (["--address", "0.0.0.0"], "--address: binds every interface"),
+    (["x", "--port", "2"], "unrecognized arguments: x (options for panel serve go after --)"),
+    (["--show"], "unrecognized arguments: --show (options for panel serve go after --)"),
+    (["--", "--port", "2"], "give --port to workbench serve itself, before --"),
+    (["--", "--address=0.0.0.0"], "give --address to workbench serve itself, before --"),
+], ids=["port", "wildcard", "positional", "panel-option", "port-after", "address-after"])
+def test_workbench_serve_refuses_bad_options_in_one_line_before_starting(argv, named, capsys):
     from workbench.cli import main
-    assert main(["serve", "--port", "70000"]) == 2
+    try:
+        rc = main(["serve", *argv])
+    except SystemExit as e:          # argparse's refusals exit from inside main
+        rc = e.code
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--port" in err and "70000" in err
+    assert rc == 2 and err.count("\n") == 1 and named in err, err
+
+
+def test_an_untuned_server_is_warned_once_naming_the_settings_that_differ(monkeypatch, caplog):
+    monkeypatch.setattr(serving, "_WARNED", [])
+    for k, v in serving.SERVER_ALLOCATOR_ENV.items():
+        monkeypatch.setenv(k, v)
+    monkeypatch.setenv("MALLOC_ARENA_MAX", "8")
+    monkeypatch.delenv("PYTHONMALLOC")
+    log = logging.getLogger("workbench.test-untuned")
+    with caplog.at_level(logging.WARNING, logger=log.name):
+        serving.warn_if_allocator_untuned(log)
+        serving.warn_if_allocator_untuned(log)        # once per process
+    assert len(caplog.records) == 1
+    msg = caplog.records[0].getMessage()
+    assert "PYTHONMALLOC=malloc, here unset" in msg and "MALLOC_ARENA_MAX=2, here 8" in msg
+    assert "MALLOC_MMAP_THRESHOLD_" not in msg

@@ -201,14 +201,18 @@ def _add_campaign_commands(sub):
     r.set_defaults(func=cmd_report)
 
     v = sub.add_parser("serve", help="serve the app (apps/recon.py) with the memory settings "
-                                     "of a long-running server")
-    v.add_argument("--address", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+                                     "of a long-running server",
+                       usage="workbench serve [--address A] [--port P] "
+                             "[--allow-websocket-origin HOST:PORT] [-- PANEL-SERVE-OPTIONS]",
+                       epilog="Options after -- go to panel serve unchanged, e.g. "
+                              "workbench serve --port 8080 -- --show")
+    v.add_argument("--address", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1; 0.0.0.0 for every interface, "
+                        "with --allow-websocket-origin)")
     v.add_argument("--port", type=int, default=5006, help="port (default 5006)")
     v.add_argument("--allow-websocket-origin", dest="origins", action="append", default=[],
                    metavar="HOST:PORT", help="a further origin the browser may connect from (repeatable)")
-    v.add_argument("panel_args", nargs=argparse.REMAINDER,
-                   help="after --: options passed to panel serve unchanged")
-    v.set_defaults(func=cmd_serve)
+    v.set_defaults(func=cmd_serve, panel_args=[])
 
 
 def cmd_montecarlo(args):
@@ -263,23 +267,42 @@ def cmd_report(args):
 
 def cmd_serve(args):
     import os
-    from .serving import server_command, server_environment
+    from .serving import WILDCARD_ADDRESSES, server_command, server_environment
     if not 0 < args.port < 65536:
         raise InputError(f"must be a port number 1-65535, got {args.port}", "--port")
     app = Path(__file__).resolve().parents[1] / "apps" / "recon.py"
     if not app.is_file():
         raise InputError(f"the app script is not at {app} (serve runs the app of a source checkout)",
                          "serve")
-    extra = args.panel_args[1:] if args.panel_args[:1] == ["--"] else args.panel_args
-    cmd = server_command(app, args.address, args.port, args.origins, extra)
+    if args.address in WILDCARD_ADDRESSES and not args.origins:
+        raise InputError("binds every interface: name the HOST:PORT browsers will use with "
+                         "--allow-websocket-origin", "--address")
+    for a in args.panel_args:
+        if a.split("=", 1)[0] in ("--address", "--port", "--allow-websocket-origin"):
+            raise InputError(f"give {a.split('=', 1)[0]} to workbench serve itself, before --",
+                             "panel serve options")
+    cmd = server_command(app, args.address, args.port, args.origins, args.panel_args)
     # exec: the server is this process (signals, exit status and pid are panel's),
     # and the allocator settings are in place before its interpreter starts
-    os.execve(sys.executable, cmd, server_environment())
+    try:
+        os.execve(sys.executable, cmd, server_environment())
+    except OSError as e:
+        raise InputError(f"could not start {sys.executable}: {e.strerror or e}", "serve") from None
 
 
 def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    passthrough = []
+    if argv[:1] == ["serve"] and "--" in argv:      # what follows -- is panel serve's
+        i = argv.index("--")
+        argv, passthrough = argv[:i], argv[i + 1:]
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        hint = " (options for panel serve go after --)" if args.command == "serve" else ""
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}{hint}")
+    if args.command == "serve":
+        args.panel_args = passthrough
     try:
         return args.func(args)
     except InputError as e:

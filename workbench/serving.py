@@ -68,10 +68,16 @@ def server_environment(environ=None):
     return env
 
 
+def allocator_differences(environ=None):
+    """The settings of `SERVER_ALLOCATOR_ENV` that this process (or
+    ``environ``) has otherwise: ``{name: value there, or None}``."""
+    env = os.environ if environ is None else environ
+    return {k: env.get(k) for k, v in SERVER_ALLOCATOR_ENV.items() if env.get(k) != v}
+
+
 def allocator_tuned(environ=None):
     """Whether this process (or ``environ``) runs with `SERVER_ALLOCATOR_ENV`."""
-    env = os.environ if environ is None else environ
-    return all(env.get(k) == v for k, v in SERVER_ALLOCATOR_ENV.items())
+    return not allocator_differences(environ)
 
 
 _WARNED = []
@@ -79,25 +85,36 @@ _WARNED = []
 
 def warn_if_allocator_untuned(log):
     """Once per process: tell a server started without `SERVER_ALLOCATOR_ENV`
-    (plain ``panel serve``) that closed sessions' memory may stay with it."""
-    if not allocator_tuned() and not _WARNED:
+    (plain ``panel serve``, or a setting overridden) that closed sessions'
+    memory may stay with it, naming the settings that differ."""
+    diff = allocator_differences()
+    if diff and not _WARNED:
         _WARNED.append(True)
         log.warning("served without the allocator settings of `workbench serve` (%s): memory "
                     "that closed sessions freed may stay with this process",
-                    " ".join(f"{k}={v}" for k, v in SERVER_ALLOCATOR_ENV.items()))
+                    ", ".join(f"{k}={SERVER_ALLOCATOR_ENV[k]}, here {'unset' if v is None else v}"
+                              for k, v in diff.items()))
+
+
+#: Addresses that bind every interface: no origin follows from them.
+WILDCARD_ADDRESSES = ("0.0.0.0", "::", "")
 
 
 def server_command(app_path, address="127.0.0.1", port=5006, origins=(), panel_args=()):
     """The ``panel serve`` command line for ``app_path``.
 
     The server binds ``address`` (loopback unless told otherwise) and
-    accepts websocket connections from ``address:port``, from
-    ``localhost:port`` when bound to loopback, and from ``origins``.
+    accepts websocket connections from ``127.0.0.1:port`` and
+    ``localhost:port`` when bound to loopback, from ``address:port`` when
+    bound to one other address (IPv6 in brackets), and from ``origins``.
     ``panel_args`` are passed on unchanged.
     """
-    allowed = [f"{address}:{port}"]
-    if address == "127.0.0.1":
-        allowed.append(f"localhost:{port}")
+    if address in ("127.0.0.1", "localhost"):
+        allowed = [f"127.0.0.1:{port}", f"localhost:{port}"]
+    elif address in WILDCARD_ADDRESSES:
+        allowed = []
+    else:
+        allowed = [f"[{address}]:{port}" if ":" in address else f"{address}:{port}"]
     allowed += [o for o in origins if o not in allowed]
     return [sys.executable, "-m", "panel", "serve", str(app_path), "--address", address,
             "--port", str(port), *(f"--allow-websocket-origin={o}" for o in allowed), *panel_args]
