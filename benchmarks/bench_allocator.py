@@ -19,7 +19,6 @@ The medians over the repeats and their ratio are printed.
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -28,6 +27,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(ROOT / "tests"))
+
+from helpers import environ_without_allocator_settings  # noqa: E402
 from workbench.serving import SERVER_ALLOCATOR_ENV, server_environment  # noqa: E402
 
 CHILD = r"""
@@ -69,7 +71,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    default = {k: v for k, v in os.environ.items() if k not in SERVER_ALLOCATOR_ENV}
+    default = environ_without_allocator_settings()
     envs = {"default allocators": default, "server settings": server_environment(default)}
     times = {name: [] for name in envs}
     for i in range(args.repeats):

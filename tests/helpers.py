@@ -24,17 +24,35 @@ def free_port():
         return s.getsockname()[1]
 
 
+def environ_without_allocator_settings():
+    """Our environment less `workbench.serving.SERVER_ALLOCATOR_ENV`'s names."""
+    from workbench.serving import SERVER_ALLOCATOR_ENV
+    return {k: v for k, v in os.environ.items() if k not in SERVER_ALLOCATOR_ENV}
+
+
+def process_environ(pid):
+    """The environment a process started with (``/proc/<pid>/environ``), as a dict."""
+    raw = Path(f"/proc/{pid}/environ").read_bytes().decode(errors="replace")
+    return dict(e.split("=", 1) for e in raw.split("\0") if "=" in e)
+
+
 @contextmanager
-def served_app(log, env=None, panel_args=("--liveness",), port=None):
+def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel=False):
     """``workbench serve`` (the app as README starts it) on a free 127.0.0.1
     port, its output in ``log``; yields ``{"url", "proc", "port", "log"}``
     once its liveness endpoint answers (which creates no app session; so
     ``panel_args`` must keep ``--liveness``) and stops it afterwards.
-    ``env`` replaces the environment (default: ours)."""
+    ``env`` replaces the environment (default: ours). ``plain_panel``: run
+    its ``panel serve`` command directly instead, with ``env`` exactly as
+    given (no allocator settings added)."""
+    from workbench.serving import server_command
     port = port or free_port()
     env = dict(os.environ if env is None else env)
     env.setdefault("WORKBENCH_VISER_PORT", str(port + 1))
-    cmd = [sys.executable, "-m", "workbench", "serve", "--port", str(port), "--", *panel_args]
+    if plain_panel:
+        cmd = server_command(ROOT / "apps" / "recon.py", port=port, panel_args=panel_args)
+    else:
+        cmd = [sys.executable, "-m", "workbench", "serve", "--port", str(port), "--", *panel_args]
     with open(log, "wb") as out:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
     try:
@@ -45,7 +63,7 @@ def served_app(log, env=None, panel_args=("--liveness",), port=None):
                     break
             except OSError:
                 if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"workbench serve did not start: {Path(log).read_text()[-2000:]}")
+                    pytest.fail(f"the app server did not start: {Path(log).read_text()[-2000:]}")
                 time.sleep(0.3)
         yield {"url": f"http://127.0.0.1:{port}/recon", "proc": proc, "port": port, "log": Path(log)}
     finally:

@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy import stats
 
-from helpers import load_app_module, shrunk_study_case_text
+from helpers import free_port, load_app_module, shrunk_study_case_text
 
 from workbench import campaign
 from workbench.campaign import (ERROR_COLUMNS, Study, Variant, comparison, draw_initial_state,
@@ -354,10 +354,7 @@ def test_app_campaign_tab_fills_histograms(client, small_case_path):
 
 def test_unreachable_scheduler_is_an_input_error(small_case_path, tmp_path):
     from workbench.errors import InputError
-    import socket
-    with socket.socket() as s:           # a port nobody listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()                   # a port nobody listens on
     with pytest.raises(InputError, match="cannot connect to the Dask scheduler"):
         run_campaign(load_case(small_case_path), 1, tmp_path / "x.parquet",
                      scheduler=f"tcp://127.0.0.1:{port}", connect_timeout="2s", progress=False)

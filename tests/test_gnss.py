@@ -503,16 +503,12 @@ def test_bad_gnss_keys(tmp_path, key, value, needle):
 
 
 def test_viz3d_draws_antenna_cone_and_lines_of_sight():
-    import socket
-
     import viser
+    from helpers import free_port
     from workbench import viz3d
     from workbench.estimation import build_gnss_problem
     from workbench.frames import attitude_matrix
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         case = load_case(DEMO)
         pr = build_gnss_problem(case)

@@ -12,8 +12,8 @@ the JSON (so no session saw another's data); after the pages close, the
 server destroys the five sessions: a probe session finds itself the only
 app session alive (after each of two rounds of five), and the server's
 memory, both in use (malloc's bytes) and resident (RSS), is back at its
-level after a warm-up session. The figures, with the per-session fit time against a single session,
-go to test-artifacts/load_figures.txt.
+level after a warm-up session. The figures, with the per-session fit time
+against a single session, go to test-artifacts/load_figures.txt.
 """
 
 import json
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import pytest
 
-from workbench.serving import rss_mb
+from workbench.serving import allocator_differences, rss_mb
 
-from helpers import served_app
+from helpers import process_environ, served_app
 from test_app_browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, fast_settings, open_app, upload, wait_text
 
 pytestmark = pytest.mark.browser
@@ -45,20 +45,23 @@ def server(tmp_path_factory):
         yield srv
 
 
-@pytest.fixture(scope="module")
-def uploads(tmp_path_factory):
+def write_uploads(folder):
+    """The sessions' telemetry: the sample case simulated with five noise seeds."""
     from workbench.case import load_case
     from workbench.simulation import simulate
     from workbench.telemetry import write_telemetry_csv
     case = load_case(ROOT / "data" / "aist-like" / "case.toml")
-    d = tmp_path_factory.mktemp("uploads")
     paths = []
     for i in range(N_SESSIONS):
         sim = simulate(case, seed=100 + i, noise_sigma=0.01)
-        p = d / f"load_{i}.csv"
-        write_telemetry_csv(p, sim.t_s, sim.currents, sim.columns, sim.epoch)
-        paths.append(p)
+        paths.append(Path(folder) / f"load_{i}.csv")
+        write_telemetry_csv(paths[-1], sim.t_s, sim.currents, sim.columns, sim.epoch)
     return paths
+
+
+@pytest.fixture(scope="module")
+def uploads(tmp_path_factory):
+    return write_uploads(tmp_path_factory.mktemp("uploads"))
 
 
 def prepare(browser, url, path, seed):
@@ -85,8 +88,8 @@ def run_round(browser, url, uploads, seed0):
     return pages, t0
 
 
-MEMORY_LINE = re.compile(r"new session: (\d+) app sessions alive; memory: RSS ([\d.]+) MB, "
-                         r"malloc used ([\d.]+) MB, malloc free ([\d.]+) MB, Python blocks (\d+)")
+MEMORY_LINE = re.compile(r"new session: (?P<alive>\d+) app sessions alive; memory: RSS [\d.]+ MB, "
+                         r"malloc used (?P<used>[\d.]+) MB, malloc free (?P<free>[\d.]+) MB")
 
 
 def close_and_probe(browser, server, pages):
@@ -101,11 +104,11 @@ def close_and_probe(browser, server, pages):
     ctx = browser.new_context()
     pg = ctx.new_page()
     open_app(pg, server["url"])
-    m = MEMORY_LINE.findall(server["log"].read_text(errors="replace"))[-1]
+    m = list(MEMORY_LINE.finditer(server["log"].read_text(errors="replace")))[-1]
     ctx.close()
     time.sleep(5.0)
-    return {"alive": int(m[0]), "rss_mb": rss_mb(server["proc"].pid), "malloc_used_mb": float(m[2]),
-            "malloc_free_mb": float(m[3])}
+    return {"alive": int(m["alive"]), "rss_mb": rss_mb(server["proc"].pid),
+            "malloc_used_mb": float(m["used"]), "malloc_free_mb": float(m["free"])}
 
 
 def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp_path):
@@ -184,8 +187,8 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
     # round; with the default allocators 47-53 MB, with PYTHONMALLOC alone
     # 14-21 MB: memory freed but kept mapped by the allocators;
     # benchmarks/serve_memory.py).
-    env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-    assert b"PYTHONMALLOC=malloc" in env, "the server runs without workbench serve's allocator settings"
+    assert not allocator_differences(process_environ(pid)), \
+        "the server runs without workbench serve's allocator settings"
     for k in ("round 1", "round 2"):
         grown = probes[k]["malloc_used_mb"] - warm["malloc_used_mb"]
         assert grown < 3.0, f"{grown:.1f} MB more malloc'd memory in use after {k} closed"

@@ -3,12 +3,11 @@ figures, and the `workbench serve` launcher."""
 
 import logging
 import math
-import os
 import tracemalloc
 from pathlib import Path
 
 import pytest
-from helpers import served_app
+from helpers import environ_without_allocator_settings, process_environ, served_app
 
 from workbench import serving
 
@@ -85,9 +84,8 @@ def test_server_environment_adds_the_allocator_settings_and_keeps_the_users():
     env = serving.server_environment({"MALLOC_ARENA_MAX": "4", "HOME": "/h"})
     assert env["MALLOC_ARENA_MAX"] == "4" and env["HOME"] == "/h"
     assert env["PYTHONMALLOC"] == "malloc" and env["MALLOC_MMAP_THRESHOLD_"] == "131072"
-    assert not serving.allocator_tuned(env)          # the user's arena count wins
-    assert serving.allocator_differences(env) == {"MALLOC_ARENA_MAX": "4"}
-    assert serving.allocator_tuned(serving.server_environment({}))
+    assert serving.allocator_differences(env) == {"MALLOC_ARENA_MAX": "4"}   # the user's count wins
+    assert serving.allocator_differences(serving.server_environment({})) == {}
 
 
 def _listening_addresses(port):
@@ -109,15 +107,13 @@ def _listening_addresses(port):
 
 def test_workbench_serve_binds_loopback_with_the_allocator_settings(tmp_path):
     # started from an environment without the settings: serve adds them
-    env = {k: v for k, v in os.environ.items() if k not in serving.SERVER_ALLOCATOR_ENV}
-    with served_app(tmp_path / "serve.log", env) as srv:
+    with served_app(tmp_path / "serve.log", environ_without_allocator_settings()) as srv:
         pid = srv["proc"].pid
         # 0100007F is 127.0.0.1 in the kernel's byte order; nothing on another address
         assert _listening_addresses(srv["port"]) == {"0100007F"}
         # serve exec'd panel (same pid) with the settings in its environment
         assert b"panel" in Path(f"/proc/{pid}/cmdline").read_bytes()
-        raw = Path(f"/proc/{pid}/environ").read_bytes().decode(errors="replace")
-        assert serving.allocator_tuned(dict(e.split("=", 1) for e in raw.split("\0") if "=" in e))
+        assert serving.allocator_differences(process_environ(pid)) == {}
 
 
 @pytest.mark.parametrize("argv, named", [

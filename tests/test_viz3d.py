@@ -10,13 +10,13 @@ Bokeh's Viridis256 palette and the ordering of the currents.
 
 import importlib.util
 import re
-import socket
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import free_port
 from scipy.spatial.transform import Rotation, Slerp
 
 import viser  # noqa: E402
@@ -32,12 +32,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data" / "aist-like" / "case.toml"
 
 
-def _free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _luminance(rgb):
     # Rec. 709 relative luminance weights (ITU-R BT.709)
     rgb = np.asarray(rgb, float)
@@ -46,7 +40,7 @@ def _luminance(rgb):
 
 @pytest.fixture(scope="module")
 def server():
-    s = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     yield s
     s.stop()
 
@@ -201,7 +195,7 @@ def test_set_attitude_history_redraws_the_new_attitude(scene, result):
 
 def test_view_helper_slider_moves_the_attitude(result):
     # truth: the Result's own attitude at the slider's time (the notebook path)
-    srv = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    srv = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         sc, url = viz3d.view(result, server=srv)
         assert url == f"http://127.0.0.1:{srv.get_port()}/"
@@ -231,7 +225,7 @@ def test_export_html_is_self_contained_and_records_every_frame(result, tmp_path)
 
 
 def test_get_server_is_one_server_on_127_0_0_1_from_env_port(monkeypatch):
-    port = _free_port()
+    port = free_port()
     monkeypatch.setenv("WORKBENCH_VISER_PORT", str(port))
     monkeypatch.delenv("WORKBENCH_VISER_HOST", raising=False)
     monkeypatch.setattr(viz3d, "_server", None)

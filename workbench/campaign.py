@@ -943,10 +943,10 @@ def comparison(df, method="solar"):
     """
     import pandas as pd
     pub = STUDIES[method].published if method in STUDIES else {}
-    parts = [(v, v, d) for v, d in df.groupby("variant", sort=False)]
+    groups = list(df.groupby("variant", sort=False))
+    parts = [(v, v, d) for v, d in groups]
     if "floor_reached" in df:
-        parts += [(f"{v}, floor reached", v, d[d.floor_reached.astype(bool)])
-                  for v, d in df.groupby("variant", sort=False)]
+        parts += [(f"{v}, floor reached", v, d[d.floor_reached.astype(bool)]) for v, d in groups]
     rows = []
     for label, variant, d in parts:
         by = summarise(d).set_index("quantity") if len(d) else None

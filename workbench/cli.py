@@ -277,10 +277,9 @@ def cmd_serve(args):
     if args.address in WILDCARD_ADDRESSES and not args.origins:
         raise InputError("binds every interface: name the HOST:PORT browsers will use with "
                          "--allow-websocket-origin", "--address")
-    for a in args.panel_args:
-        if a.split("=", 1)[0] in ("--address", "--port", "--allow-websocket-origin"):
-            raise InputError(f"give {a.split('=', 1)[0]} to workbench serve itself, before --",
-                             "panel serve options")
+    for option in (a.split("=", 1)[0] for a in args.panel_args):
+        if option in ("--address", "--port", "--allow-websocket-origin"):
+            raise InputError(f"give {option} to workbench serve itself, before --", "panel serve options")
     cmd = server_command(app, args.address, args.port, args.origins, args.panel_args)
     # exec: the server is this process (signals, exit status and pid are panel's),
     # and the allocator settings are in place before its interpreter starts

@@ -75,11 +75,6 @@ def allocator_differences(environ=None):
     return {k: env.get(k) for k, v in SERVER_ALLOCATOR_ENV.items() if env.get(k) != v}
 
 
-def allocator_tuned(environ=None):
-    """Whether this process (or ``environ``) runs with `SERVER_ALLOCATOR_ENV`."""
-    return not allocator_differences(environ)
-
-
 _WARNED = []
 
 
