@@ -1,7 +1,7 @@
 """The Panel app in a real browser: headless Debian chromium driven by playwright.
 
-A real ``panel serve apps/recon.py`` runs on a free 127.0.0.1 port (fixture
-``panel_server`` in conftest.py). Screenshots of each step (1280 x 800) go
+A real ``workbench serve`` (``panel serve apps/recon.py``) runs on a free
+127.0.0.1 port (fixture ``panel_server`` in conftest.py). Screenshots of each step (1280 x 800) go
 to ``test-artifacts/``. Bokeh renders into shadow DOM: locators
 (``get_by_role``, ``get_by_text``, CSS) pierce open shadow roots.
 
@@ -10,7 +10,8 @@ uploaded through the file input; Run streams the convergence plot (the
 visible readout counts the streamed updates: at least three); the result
 table lists every parameter; Stop ends a second run; a malformed CSV and an
 over-limit file show an error and the page keeps working; two pages fit at
-once and both finish. The small fit settings are typed into the widgets.
+once, each seen advancing while the other runs, and both end with their
+result. The small fit settings are typed into the widgets.
 """
 
 import json
@@ -151,7 +152,10 @@ def test_upload_run_result_then_stop_a_second_run(page, telemetry_csv):
     wait_text(page, "Raw samples and the smoothed series")
     time.sleep(1.0)
     shot(page, "02_uploaded")
-    fast_settings(page)
+    # 600 generations: the page is seen at three or more plot lengths even
+    # when the browser lags the server by 2-3 s (seen here on 2 shared cores)
+    first_gens = 600
+    fast_settings(page, **{"Max generations": first_gens})
     t0 = time.monotonic()
     page.get_by_role("button", name="▶ Run fit").click()
     seen = []  # distinct lengths of the plot's data source seen in the page
@@ -164,7 +168,7 @@ def test_upload_run_result_then_stop_a_second_run(page, telemetry_csv):
         if len(seen) >= 3 and not shot_taken:
             shot(page, "03_running")
             shot_taken = True
-        if n >= FAST["Max generations"]:
+        if n >= first_gens:
             break
         time.sleep(0.1)
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=60)
@@ -173,7 +177,7 @@ def test_upload_run_result_then_stop_a_second_run(page, telemetry_csv):
     print(f"first run {run_s:.1f} s, {points} points in {updates} updates; lengths seen {seen}")
     # the plot was streamed in several updates, at least three of them seen in the page
     assert updates >= 3 and len(seen) >= 3 and seen == sorted(seen)
-    assert points == FAST["Max generations"]
+    assert points == first_gens
     wait_text(page, "Estimated parameters")
     for name in PARAMETER_NAMES:
         assert page.get_by_role("cell", name=name, exact=True).count() >= 1, name
@@ -246,40 +250,71 @@ def test_bad_files_show_an_error_and_the_page_keeps_working(page, telemetry_csv)
 
 def _generation(pg):
     """The generation number in a page's status line, or None before the first one."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     loc = pg.get_by_text(re.compile(r"Run 1 · generation \d+"))
-    if not loc.count():
+    try:
+        # the line may be replaced (run finished) between the lookup and the read
+        text = loc.first.inner_text(timeout=1000) if loc.count() else ""
+    except PlaywrightTimeout:
         return None
-    return int(re.search(r"generation (\d+)", loc.first.inner_text()).group(1))
+    m = re.search(r"generation (\d+)", text)
+    return int(m.group(1)) if m else None
+
+
+def _poll_until_both_advance(pa, pb, timeout=180):
+    """Poll two running pages until each shows a later generation than at the start.
+
+    Returns the polled series [(s, generation A, generation B)], None where a
+    page showed no running fit; fails with it if they do not both advance in time.
+    """
+    t0 = time.monotonic()
+    seen = [(0.0, _generation(pa), _generation(pb))]
+    assert None not in seen[0], f"a page shows no running fit: {seen}"
+    while True:
+        time.sleep(0.2)
+        s = (round(time.monotonic() - t0, 2), _generation(pa), _generation(pb))
+        seen.append(s)
+        if None not in s and s[1] > seen[0][1] and s[2] > seen[0][2]:
+            return seen
+        assert s[0] < timeout, f"the pages did not both advance in {timeout} s; (s, A, B) polled: {seen}"
 
 
 def test_two_pages_fit_at_once_and_both_finish(browser, panel_server, telemetry_csv):
-    # Overlap by construction, not by timing: page A's run is too long to end
-    # by itself (100 000 generations, tolerance 0); page B runs 300 generations
-    # to its natural finish while A is seen still advancing, then A is stopped.
+    # Overlap by construction, not by timing: neither run can end by itself
+    # (100 000 generations, tolerance 0). Both pages are polled until each is
+    # seen advancing while the other runs; B is stopped and shows its result
+    # while A goes on advancing; then A is stopped. (The earlier form let B run
+    # 300 generations to its end: on CI B's first status line showed so late
+    # that B ended within one stall of A's page, and A read 686 before and after.)
     pages = []
-    for seed, gens in ((21, 100_000), (22, 300)):
+    for seed in (21, 22):
         ctx = browser.new_context(viewport={"width": 1280, "height": 800})
         pg = ctx.new_page()
         open_app(pg, panel_server["url"])
         upload(pg, telemetry_csv, re.compile(r"aist_upload\.csv: 69 samples"))
-        fast_settings(pg, Seed=seed, **{"Max generations": gens})
+        fast_settings(pg, Seed=seed, **{"Max generations": 100_000})
         pages.append((ctx, pg))
     (_, pa), (_, pb) = pages
     t0 = time.monotonic()
-    pa.get_by_role("button", name="▶ Run fit").click()
-    wait_text(pa, re.compile(r"Run 1 · generation \d+"), timeout=60)
-    pb.get_by_role("button", name="▶ Run fit").click()
-    wait_text(pb, re.compile(r"Run 1 · generation \d+"), timeout=60)
-    ga = _generation(pa)
-    assert ga is not None, "page A shows no generation while running"
-    wait_text(pb, re.compile(r"Finished after 300 generations"), timeout=300)
-    # A kept fitting while B ran from start to finish
-    wait_text(pa, re.compile(r"Run 1 · generation \d+"), timeout=5)
-    assert _generation(pa) > ga, "page A made no progress while page B was fitting"
-    assert pa.get_by_text(re.compile(r"^(Finished|Stopped) after")).count() == 0
+    for pg in (pa, pb):
+        pg.get_by_role("button", name="▶ Run fit").click()
+        wait_text(pg, re.compile(r"Run 1 · generation \d+"), timeout=60)
+    seen = _poll_until_both_advance(pa, pb)
+    print(f"both pages advanced: (s, A, B) {seen[0]} -> {seen[-1]}")
     shot(pb, "11_two_pages_2")
+    pb.get_by_role("button", name="■ Stop").click()
+    wait_text(pb, re.compile(r"Stopped after \d+ generations"), timeout=60)
+    wait_text(pb, "Stopped by the user", timeout=60)
+    # A is still running, and advances after B ended
+    ga = _generation(pa)
+    assert ga is not None, "page A's run ended with page B's"
+    deadline = time.monotonic() + 60
+    while (_generation(pa) or 0) <= ga:
+        assert time.monotonic() < deadline, f"page A stayed at generation {ga} after B stopped"
+        time.sleep(0.2)
+    assert pa.get_by_text(re.compile(r"^(Finished|Stopped) after")).count() == 0
     pa.get_by_role("button", name="■ Stop").click()
-    wait_text(pa, re.compile(r"Stopped after \d+ generations"), timeout=30)
+    wait_text(pa, re.compile(r"Stopped after \d+ generations"), timeout=60)
     wait_text(pa, "Stopped by the user", timeout=60)
     shot(pa, "11_two_pages_1")
     print(f"two concurrent runs done in {time.monotonic() - t0:.1f} s")
