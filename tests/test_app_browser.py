@@ -1,9 +1,10 @@
 """The Panel app in a real browser: headless Debian chromium driven by playwright.
 
 A real ``workbench serve`` (``panel serve apps/recon.py``) runs on a free
-127.0.0.1 port (fixture ``panel_server`` in conftest.py). Screenshots of each step (1280 x 800) go
-to ``test-artifacts/``. Bokeh renders into shadow DOM: locators
-(``get_by_role``, ``get_by_text``, CSS) pierce open shadow roots.
+127.0.0.1 port (fixture ``panel_server`` in conftest.py). Screenshots of
+each step (1280 x 800) go to ``test-artifacts/``. Bokeh renders into shadow
+DOM: locators (``get_by_role``, ``get_by_text``, CSS) pierce open shadow
+roots.
 
 What is checked: the page opens with the sample case; a telemetry file is
 uploaded through the file input; Run streams the convergence plot (the
@@ -306,6 +307,7 @@ def test_two_pages_fit_at_once_and_both_finish(browser, panel_server, telemetry_
     wait_text(pb, re.compile(r"Stopped after \d+ generations"), timeout=60)
     wait_text(pb, "Stopped by the user", timeout=60)
     # A is still running, and advances after B ended
+    wait_text(pa, re.compile(r"Run 1 · generation \d+"), timeout=5)
     ga = _generation(pa)
     assert ga is not None, "page A's run ended with page B's"
     deadline = time.monotonic() + 60
