@@ -87,5 +87,6 @@ def main():
                       f"({rss - base:+.0f} MB on warm-up); resident MB by mapping: {parts}", flush=True)
             browser.close()
 
+
 if __name__ == "__main__":
     main()

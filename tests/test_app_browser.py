@@ -35,6 +35,8 @@ PARAMETER_NAMES = ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu",
 FAST = {"Population": 40, "Max generations": 300, "Min generations": 0, "Tolerance, A²": 0,
         "Restarts": 1, "Seed": 3}
 READOUT = re.compile(r"convergence plot: (\d+) points, (\d+) updates")
+#: The status line of a running fit.
+RUNNING = re.compile(r"Run 1 · generation \d+")
 
 
 @pytest.fixture(scope="module")
@@ -203,7 +205,7 @@ def test_upload_run_result_then_stop_a_second_run(page, telemetry_csv):
         time.sleep(0.1)
     shot(page, "06_second_run")
     # the main area scrolled back to the top for the Fit tab
-    assert page.get_by_text(re.compile(r"Run 1 · generation \d+")).first.is_visible()
+    assert page.get_by_text(RUNNING).first.is_visible()
     t1 = time.monotonic()
     page.get_by_role("button", name="■ Stop").click()
     wait_text(page, re.compile(r"Stopped after \d+ generations"), timeout=30)
@@ -250,9 +252,9 @@ def test_bad_files_show_an_error_and_the_page_keeps_working(page, telemetry_csv)
 
 
 def _generation(pg):
-    """The generation number in a page's status line, or None before the first one."""
+    """The generation number in a page's status line, or None when no fit runs."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
-    loc = pg.get_by_text(re.compile(r"Run 1 · generation \d+"))
+    loc = pg.get_by_text(RUNNING)
     try:
         # the line may be replaced (run finished) between the lookup and the read
         text = loc.first.inner_text(timeout=1000) if loc.count() else ""
@@ -262,22 +264,28 @@ def _generation(pg):
     return int(m.group(1)) if m else None
 
 
-def _poll_until_both_advance(pa, pb, timeout=180):
-    """Poll two running pages until each shows a later generation than at the start.
+def _poll_until_advancing(*pages, timeout):
+    """Poll running pages until each shows a later generation than at the start.
 
-    Returns the polled series [(s, generation A, generation B)], None where a
-    page showed no running fit; fails with it if they do not both advance in time.
+    Returns the polled series [(s, generation of each page)], None where a
+    page showed no running fit; fails with it if they do not all advance in time.
     """
     t0 = time.monotonic()
-    seen = [(0.0, _generation(pa), _generation(pb))]
+    seen = [(0.0, *map(_generation, pages))]
     assert None not in seen[0], f"a page shows no running fit: {seen}"
     while True:
         time.sleep(0.2)
-        s = (round(time.monotonic() - t0, 2), _generation(pa), _generation(pb))
+        s = (round(time.monotonic() - t0, 2), *map(_generation, pages))
         seen.append(s)
-        if None not in s and s[1] > seen[0][1] and s[2] > seen[0][2]:
+        if None not in s and all(g > g0 for g, g0 in zip(s[1:], seen[0][1:])):
             return seen
-        assert s[0] < timeout, f"the pages did not both advance in {timeout} s; (s, A, B) polled: {seen}"
+        assert s[0] < timeout, f"the pages did not all advance in {timeout} s; (s, generations) polled: {seen}"
+
+
+def _stop_and_see_result(pg):
+    pg.get_by_role("button", name="■ Stop").click()
+    wait_text(pg, re.compile(r"Stopped after \d+ generations"), timeout=60)
+    wait_text(pg, "Stopped by the user", timeout=60)
 
 
 def test_two_pages_fit_at_once_and_both_finish(browser, panel_server, telemetry_csv):
@@ -299,25 +307,16 @@ def test_two_pages_fit_at_once_and_both_finish(browser, panel_server, telemetry_
     t0 = time.monotonic()
     for pg in (pa, pb):
         pg.get_by_role("button", name="▶ Run fit").click()
-        wait_text(pg, re.compile(r"Run 1 · generation \d+"), timeout=60)
-    seen = _poll_until_both_advance(pa, pb)
+        wait_text(pg, RUNNING, timeout=60)
+    seen = _poll_until_advancing(pa, pb, timeout=180)
     print(f"both pages advanced: (s, A, B) {seen[0]} -> {seen[-1]}")
     shot(pb, "11_two_pages_2")
-    pb.get_by_role("button", name="■ Stop").click()
-    wait_text(pb, re.compile(r"Stopped after \d+ generations"), timeout=60)
-    wait_text(pb, "Stopped by the user", timeout=60)
+    _stop_and_see_result(pb)
     # A is still running, and advances after B ended
-    wait_text(pa, re.compile(r"Run 1 · generation \d+"), timeout=5)
-    ga = _generation(pa)
-    assert ga is not None, "page A's run ended with page B's"
-    deadline = time.monotonic() + 60
-    while (_generation(pa) or 0) <= ga:
-        assert time.monotonic() < deadline, f"page A stayed at generation {ga} after B stopped"
-        time.sleep(0.2)
+    wait_text(pa, RUNNING, timeout=5)
+    _poll_until_advancing(pa, timeout=60)
     assert pa.get_by_text(re.compile(r"^(Finished|Stopped) after")).count() == 0
-    pa.get_by_role("button", name="■ Stop").click()
-    wait_text(pa, re.compile(r"Stopped after \d+ generations"), timeout=60)
-    wait_text(pa, "Stopped by the user", timeout=60)
+    _stop_and_see_result(pa)
     shot(pa, "11_two_pages_1")
     print(f"two concurrent runs done in {time.monotonic() - t0:.1f} s")
     for ctx, _ in pages:

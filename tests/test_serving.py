@@ -98,8 +98,9 @@ def _listening_addresses(port):
         except OSError:
             continue
         for row in rows:
-            local, state = row.split()[1], row.split()[3]
-            addr, p = local.split(":")
+            fields = row.split()
+            addr, p = fields[1].split(":")
+            state = fields[3]
             if state == "0A" and int(p, 16) == port:
                 found.add(addr)
     return found
@@ -135,7 +136,7 @@ def test_workbench_serve_refuses_bad_options_in_one_line_before_starting(argv, n
 
 
 def test_an_untuned_server_is_warned_once_naming_the_settings_that_differ(monkeypatch, caplog):
-    monkeypatch.setattr(serving, "_WARNED", [])
+    monkeypatch.setattr(serving, "_warned", False)
     for k, v in serving.SERVER_ALLOCATOR_ENV.items():
         monkeypatch.setenv(k, v)
     monkeypatch.setenv("MALLOC_ARENA_MAX", "8")

@@ -75,16 +75,17 @@ def allocator_differences(environ=None):
     return {k: env.get(k) for k, v in SERVER_ALLOCATOR_ENV.items() if env.get(k) != v}
 
 
-_WARNED = []
+_warned = False
 
 
 def warn_if_allocator_untuned(log):
     """Once per process: tell a server started without `SERVER_ALLOCATOR_ENV`
     (plain ``panel serve``, or a setting overridden) that closed sessions'
     memory may stay with it, naming the settings that differ."""
+    global _warned
     diff = allocator_differences()
-    if diff and not _WARNED:
-        _WARNED.append(True)
+    if diff and not _warned:
+        _warned = True
         log.warning("served without the allocator settings of `workbench serve` (%s): memory "
                     "that closed sessions freed may stay with this process",
                     ", ".join(f"{k}={SERVER_ALLOCATOR_ENV[k]}, here {'unset' if v is None else v}"
