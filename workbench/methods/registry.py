@@ -1,0 +1,106 @@
+"""The reconstruction methods, registered by name.
+
+Every consumer above the methods layer (the command line, the simulator,
+campaigns, reports and the app) asks this registry which method a case uses
+and calls that method's entry points; none of them branches on the case's
+strings. A new method is one new module under :mod:`workbench.methods`
+that builds a :class:`Method`, and one line in :data:`REGISTERED` below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from workbench.core.errors import InputError
+from workbench.methods import estimation, tumbler
+
+
+@dataclass(frozen=True)
+class Method:
+    """One reconstruction method and its entry points.
+
+    Attributes
+    ----------
+    name : str
+        The registry key (``"solar"``, ``"gnss"``, ``"tumbler"``).
+    letter : str
+        The short name used in reports and the app (``"S"``, ``"G"``, ``"T"``).
+    label : str
+        A one-line human name.
+    data : str
+        What telemetry the method reads, for messages and the app.
+    build_problem : callable
+        ``build_problem(case, telemetry=None)``: read and preprocess the data.
+    reconstruct : callable
+        ``reconstruct(case, telemetry=None, on_generation=None, cancel=None,
+        problem=None)``: the fit, returning ``result_type``.
+    result_type : type
+        The class of the result it returns.
+    attitude_frame : str
+        The reference frame of the attitude it reconstructs: ``"orbital"``
+        or ``"inertial-sun"`` (the Sun on +Y; no absolute inertial
+        orientation).
+    J_unit : str
+        The unit of its objective ``J`` (for axes and reports).
+    """
+
+    name: str
+    letter: str
+    label: str
+    data: str
+    build_problem: Callable
+    reconstruct: Callable
+    result_type: type
+    attitude_frame: str
+    J_unit: str
+
+
+SOLAR = Method(
+    name="solar", letter="S", label="solar-panel currents", data="panel currents",
+    build_problem=estimation.build_problem, reconstruct=estimation.reconstruct,
+    result_type=estimation.Result, attitude_frame="orbital", J_unit="A^2")
+
+GNSS = Method(
+    name="gnss", letter="G", label="GNSS visibility", data="tracked GNSS satellites",
+    build_problem=estimation.build_gnss_problem, reconstruct=estimation.reconstruct_gnss,
+    result_type=estimation.GnssResult, attitude_frame="orbital", J_unit="")
+
+TUMBLER = Method(
+    name="tumbler", letter="T", label="free tumbler (Sun fixed in inertial space)",
+    data="panel currents with relative times (BIRDS export)",
+    build_problem=tumbler.build_tumbler_problem, reconstruct=tumbler.reconstruct_tumbler,
+    result_type=tumbler.TumblerResult, attitude_frame="inertial-sun", J_unit="A^2")
+
+#: The registered methods, by name. A new method is added here.
+REGISTERED: dict[str, Method] = {m.name: m for m in (SOLAR, GNSS, TUMBLER)}
+
+
+def method_named(name: str) -> Method:
+    """The registered method called ``name``; ``KeyError`` names the known ones."""
+    try:
+        return REGISTERED[name]
+    except KeyError:
+        raise KeyError(f"no method {name!r}; registered: {', '.join(REGISTERED)}") from None
+
+
+def method_of(case) -> Method:
+    """The method that reconstructs ``case``.
+
+    The free-tumbler model is chosen by ``[case].frame = "inertial-sun"``
+    (its data are method-S currents); otherwise ``[case].method`` names it.
+    """
+    if case.frame == TUMBLER.attitude_frame:
+        return TUMBLER
+    if case.method not in REGISTERED:
+        raise InputError(f"method {case.method!r} is not available; registered: {', '.join(REGISTERED)}",
+                         case.source, "key [case].method")
+    return REGISTERED[case.method]
+
+
+def method_of_result(result) -> Method:
+    """The registered method whose result type ``result`` is (most derived first)."""
+    for m in sorted(REGISTERED.values(), key=lambda m: -len(m.result_type.__mro__)):
+        if isinstance(result, m.result_type):
+            return m
+    raise TypeError(f"{type(result).__name__} is not the result of a registered method")
