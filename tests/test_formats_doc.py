@@ -147,7 +147,7 @@ def test_de_keys_are_the_settings():
 
 
 def test_tumbler_keys_are_the_free_tumblers():
-    from workbench.methods import tumbler
+    from workbench.methods.tumbler import settings as tumbler
     keys = {k.name: k for k in CASE_KEYS["tumbler"]}
     assert set(keys) == tumbler._TUMBLER_KEYS
     s = tumbler.TumblerSettings()

@@ -22,6 +22,13 @@ from workbench.core.frames import euler_from_quaternion
 from workbench.core.gnss import gnss_geometry
 from workbench.io.atomic import write_json_atomic
 from workbench.io.case import PARAMETERS
+from workbench.methods.tumbler import (
+    attitude_from_sun_angles,
+    nadir_direction,
+    panel_bases,
+    tumbler_histories,
+    water_fill,
+)
 
 
 @dataclass
@@ -330,13 +337,6 @@ def simulate_birds(seed=0, truth=None, imax=BIRDS_LIKE_IMAX, offsets=BIRDS_LIKE_
     BirdsSimulation
     """
     from workbench.io.telemetry import BIRDS_PANELS, BirdsTelemetry
-    from workbench.methods.tumbler import (
-        attitude_from_sun_angles,
-        nadir_direction,
-        panel_bases,
-        tumbler_histories,
-        water_fill,
-    )
     rng = np.random.default_rng(seed)
     tr = dict(BIRDS_LIKE_TRUTH if truth is None else truth)
     cols = list(BIRDS_PANELS)

@@ -1,0 +1,238 @@
+"""The free-tumbler reconstruction of a case: :func:`reconstruct_tumbler` and :class:`TumblerResult`.
+
+The case-file entry point (``docs/design.md``, section 7, ``frame =
+"inertial-sun"``): the case's arc fitted (:func:`~workbench.methods.tumbler.arcfit.fit_arc`)
+and reported with the parameter names of ``docs/formats.md`` and the fields
+every reconstruction result has.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench import __version__
+from workbench.core.frames import euler_from_quaternion
+from workbench.fit.progress import Progress
+from workbench.fit.results import jsonable, parameters_document
+from workbench.fit.statistics import FLOOR_CHI2
+from workbench.io.case import Parameter, case_to_dict
+from workbench.io.telemetry import BIRDS_QUANTUM_A
+from workbench.methods.tumbler.arcfit import ArcFit, fit_arc
+from workbench.methods.tumbler.compare import mirror_axes
+from workbench.methods.tumbler.session import Session, build_tumbler_problem
+from workbench.methods.tumbler.settings import TumblerSettings, settings_from_case
+
+
+def quantisation_sigma(quantum_a):
+    """Noise of a reading quantised to ``quantum_a`` steps (4.66 mA for BIRDS):
+    ``q / sqrt(12)`` (uniform rounding error), A; the floor of the reduced chi-square."""
+    return quantum_a / math.sqrt(12.0)
+
+
+@dataclass
+class TumblerResult:
+    """A free-tumbler reconstruction, shaped like :class:`workbench.methods.estimation.Result`.
+
+    ``values`` / ``sigma`` use the parameter names of ``docs/formats.md``
+    (``psi``, ``p``, ``k_a`` fixed at 0); the panel scales and offsets, the
+    albedo direction and the search log are in ``fit``.
+    """
+
+    case: object
+    fit: ArcFit
+    session: Session
+    settings: TumblerSettings
+    values: dict
+    sigma: dict
+    names: list
+    wall_s: float
+    cancelled: bool = False
+    message: str = ""
+    minima: list = field(default_factory=list)
+    history: list = field(default_factory=list)
+
+    @property
+    def q(self):
+        return self.fit.q
+
+    @property
+    def omega_B(self):
+        return self.fit.omega_B
+
+    @property
+    def t(self):
+        return self.fit.t
+
+    @property
+    def euler(self):
+        return tuple(float(a) for a in euler_from_quaternion(self.fit.q[0]))
+
+    @property
+    def J(self):
+        return float(np.sum((self.fit.model - self.fit.y)[np.isfinite(self.fit.y)] ** 2))
+
+    @property
+    def n_points(self):
+        return self.fit.n_points
+
+    @property
+    def sigma_fit(self):
+        return self.fit.rms_a
+
+    @property
+    def sigma_rel(self):
+        im = [v for k, v in self.fit.values.items() if k.startswith("imax_") and np.isfinite(v)]
+        return self.fit.rms_a / max(max(im, default=1.0), 1e-9)
+
+    @property
+    def chi2(self):
+        return (self.fit.rms_a / quantisation_sigma(BIRDS_QUANTUM_A)) ** 2
+
+    @property
+    def floor_reached(self):
+        """True when the residuals are at the quantisation noise (``chi2`` below
+        :data:`workbench.fit.statistics.FLOOR_CHI2`, as for method S)."""
+        return bool(self.chi2 < FLOOR_CHI2)
+
+    @property
+    def generations(self):
+        return sum(s.generations for s in self.fit.stages)
+
+    @property
+    def evaluations(self):
+        return self.fit.evaluations
+
+    def to_json(self):
+        """Result JSON of ``docs/formats.md`` plus the free-tumbler details."""
+        params = parameters_document(self.case.parameters, self.values, self.sigma)
+        psi, alpha, phi = self.euler
+        w0 = self.fit.omega_B[0]
+        panels = {}
+        for j, c in enumerate(self.fit.columns):
+            panels[c] = {"normal_B": [float(x) for x in self.session.normals_B[j]],
+                         "imax_a": self.fit.values[f"imax_{c}"],
+                         "offset_a": self.fit.values[f"offset_{c}"],
+                         "eclipse_offset_a": float(self.session.offsets[j]),
+                         "dead": bool(self.session.dead[j]),
+                         "sigma_imax_a": self.fit.sigma.get(f"imax_{c}")}
+        doc = {
+            "parameters": params,
+            "euler_deg": {"psi": math.degrees(psi), "alpha": math.degrees(alpha), "phi": math.degrees(phi)},
+            "q0": [float(v) for v in self.fit.q[0]],
+            "omega0_deg_s": [math.degrees(float(v)) for v in w0],
+            "omega_norm_deg_s": math.degrees(float(np.linalg.norm(w0))),
+            "J": self.J, "n_points": self.n_points, "sigma_fit": self.sigma_fit,
+            "sigma_rel": self.sigma_rel, "generations": self.generations,
+            "evaluations": self.evaluations, "wall_s": self.wall_s,
+            "history": self.history,
+            "frame": "inertial-sun",
+            "message": self.message, "cancelled": self.cancelled,
+            "rms_mA": 1e3 * self.fit.rms_a, "rms_inliers_mA": 1e3 * self.fit.rms_inliers_a,
+            "chi2_quantisation": self.chi2,
+            "arc": {"t0_s": self.fit.t0_s, "duration_s": float(self.fit.t[-1])},
+            "panels": panels,
+            "nuisance": {n: (self.fit.values[n] if n != "isat" or self.settings.power == "ceiling" else None)
+                         for n in ("A", "nadir_theta", "nadir_az", "isat")},
+            "power": self.settings.power, "loss": self.settings.loss, "f_scale_a": self.settings.f_scale_a,
+            "joint_free": list(self.fit.names),
+            "joint_sigma": self.fit.sigma,
+            "stages": [s.__dict__ for s in self.fit.stages],
+            "session": {"source": self.session.source, "offsets_a": self.session.offsets.tolist(),
+                        "dead": self.session.dead.tolist(), "sunlit_s": self.session.sunlit},
+            "attitude_history": {"t_s": self.fit.t.tolist(), "q": self.fit.q.tolist(),
+                                 "omega_rad_s": self.fit.omega_B.tolist()},
+            "workbench_version": __version__,
+            "case": case_to_dict(self.case),
+        }
+        return jsonable(doc)
+
+    def history_frame(self):
+        """Attitude history as a table (time from the arc start, quaternion, rates)."""
+        # pandas is slow to import and only the table needs it
+        import pandas as pd
+        f = self.fit
+        return pd.DataFrame({"t_s": f.t, "t_session_s": f.t + f.t0_s,
+                             "q0": f.q[:, 0], "q1": f.q[:, 1], "q2": f.q[:, 2], "q3": f.q[:, 3],
+                             "wx_deg_s": np.degrees(f.omega_B[:, 0]), "wy_deg_s": np.degrees(f.omega_B[:, 1]),
+                             "wz_deg_s": np.degrees(f.omega_B[:, 2])})
+
+
+def model_parameters(case):
+    """The ``[parameters]`` of a free-tumbler case as the model uses them.
+
+    ``wx wy wz alpha phi lambda mu A`` (bounds or value, SI; the defaults
+    of :data:`NONLINEAR` where the case gives none, ``A`` fixed at 0 without
+    albedo) and ``psi`` fixed at 0; ``p`` and ``k_a`` have no role (the
+    result lists them fixed at 0).
+    """
+    rc = _result_case(case, settings_from_case(case))
+    return {n: p for n, p in rc.parameters.items() if n not in ("p", "k_a")}
+
+
+def _result_case(case, settings):
+    """The case with its parameters as the free tumbler used them."""
+    c = case.replace()
+    for n in ("wx", "wy", "wz", "alpha", "phi", "lambda", "mu", "A"):
+        if n in settings.bounds:
+            c.parameters[n] = Parameter(n, bounds=tuple(settings.bounds[n]))
+        else:
+            c.parameters[n] = Parameter(n, value=settings.fixed.get(n, 0.0))
+    for n in ("psi", "p", "k_a"):
+        c.parameters[n] = Parameter(n, value=0.0)
+    return c
+
+
+def reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None):
+    """Fit the free-tumbler model to the case's arc (``frame = "inertial-sun"``).
+
+    Parameters
+    ----------
+    case : workbench.io.case.Case
+    telemetry : Telemetry, optional
+    on_generation : callable, optional
+        Receives a :class:`workbench.fit.progress.Progress` after each
+        continuation stage.
+    cancel : threading.Event, optional
+
+    Returns
+    -------
+    TumblerResult
+    """
+    t_start = time.perf_counter()
+    cancel = cancel or threading.Event()
+    session, problem = build_tumbler_problem(case, telemetry)
+    history = []
+
+    def stage(rep):
+        history.append([len(history) + 1, rep.J])
+        if on_generation is not None:
+            el = time.perf_counter() - t_start
+            on_generation(Progress(restart=rep.restart, generation=len(history), best_J=rep.J,
+                                   best={}, evaluations=problem.evaluations, elapsed_s=el,
+                                   evals_per_s=problem.evaluations / max(el, 1e-9),
+                                   stage=f"head {rep.head_s:.0f} s"))
+
+    fit = fit_arc(problem, cancel=cancel, on_stage=stage)
+    settings = problem.settings
+    rc = _result_case(case, settings)
+    values = {n: 0.0 for n in rc.parameters}
+    for n in ("wx", "wy", "wz", "alpha", "phi", "lambda", "mu", "A"):
+        values[n] = fit.values[n]
+    sigma = {n: fit.sigma.get(n, math.nan) for n in rc.parameters if not rc.parameters[n].fixed}
+    msg = (f"free tumbler: RMS {1e3 * fit.rms_a:.1f} mA over {fit.n_points} samples "
+           f"({1e3 * fit.rms_inliers_a:.1f} mA within 3 f_scale); the rotation about the Sun line is fixed (psi = 0)")
+    live = session.normals_B[problem.valid.any(axis=0)]
+    for e in mirror_axes(live):
+        msg += (f"; every panel with data is perpendicular to body axis {e.astype(int).tolist()}: the motion "
+                "reflected about that plane (its Sun component and the other two rates negated) fits "
+                "exactly as well")
+    if cancel.is_set():
+        msg = "cancelled: the best solution so far is reported"
+    return TumblerResult(case=rc, fit=fit, session=session, settings=settings, values=values,
+                         sigma=sigma, names=[n for n in sigma], wall_s=time.perf_counter() - t_start,
+                         cancelled=cancel.is_set(), message=msg, history=history)
