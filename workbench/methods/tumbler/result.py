@@ -36,11 +36,69 @@ def quantisation_sigma(quantum_a):
 
 @dataclass
 class TumblerResult:
-    """A free-tumbler reconstruction, shaped like :class:`workbench.methods.estimation.Result`.
+    """A free-tumbler reconstruction of one arc (what :func:`reconstruct_tumbler` returns).
 
-    ``values`` / ``sigma`` use the parameter names of ``docs/formats.md``
-    (``psi``, ``p``, ``k_a`` fixed at 0); the panel scales and offsets, the
-    albedo direction and the search log are in ``fit``.
+    The fields and properties every reconstruction result has (those the
+    command line, reports, campaigns and the app read from any method's
+    result) mean here:
+
+    case : workbench.io.case.Case
+        The case as fitted: its ``[parameters]`` those the free tumbler used
+        (:func:`model_parameters`; ``psi``, ``p`` and ``k_a`` fixed at 0).
+    names : list of str
+        The free parameters among ``values`` (the keys of ``sigma``).
+    values : dict
+        Every parameter of ``case`` by the names of ``docs/formats.md``, SI:
+        ``wx wy wz alpha phi lambda mu A`` from the fit, the others 0.
+    sigma : dict
+        1-sigma of each free parameter, SI (NaN where the joint fit has none).
+    J : float
+        Sum of the squared residuals over the valid samples, A^2 (plain
+        least squares, like method S's; the robust cost the fit minimised is
+        ``fit.J``).
+    n_points : int
+        Valid samples in the arc.
+    sigma_fit, sigma_rel : float
+        RMS residual, A (no correction for the degrees of freedom), and the
+        same over the largest fitted ``imax``.
+    chi2, floor_reached
+        ``(sigma_fit / q_sigma)^2`` with ``q_sigma`` the noise of the BIRDS
+        quantisation (:func:`quantisation_sigma`); the floor is reached below
+        :data:`workbench.fit.statistics.FLOOR_CHI2`.
+    generations, evaluations : int
+        DE generations summed over every continuation stage and restart; the
+        model's candidate evaluations over the search and the polish.
+    wall_s : float
+        Wall time of the reconstruction, s.
+    history : list of [int, float]
+        One entry per continuation stage (numbered from 1 over all
+        restarts): the stage's best robust cost on its head, A^2 (method S
+        has one per generation).
+    minima : list
+        Empty: the free tumbler reports one solution (its restarts are in
+        ``fit.stages``).
+    t, q, omega_B : ndarray (m,), (m, 4), (m, 3)
+        Sample times (s from the arc start, ``fit.t0_s`` in the session),
+        the attitude of the body relative to the Sun frame I (Sun on
+        ``+Y_I``, psi = 0) and the body rates, rad/s; ``euler`` the Euler
+        angles of ``q[0]``.
+    cancelled, message
+        Whether the fit was cancelled (the best solution so far reported),
+        and a one-paragraph summary including any mirror ambiguity.
+    to_json(), history_frame()
+        The result JSON of ``docs/formats.md`` with the free-tumbler details,
+        and the attitude history as a table.
+
+    Its own fields:
+
+    fit : ArcFit
+        The fit of the arc: the joint parameters with the per-panel ``imax``
+        and ``offset``, the nuisance terms (albedo, nadir direction,
+        ``isat``), model and measured currents, and the search stages.
+    session : Session
+        The telemetry as prepared: eclipse offsets, dead channels, sunlit spans.
+    settings : TumblerSettings
+        The settings of the fit.
     """
 
     case: object
