@@ -3,8 +3,8 @@
     python scripts/make_formats_doc.py           # write the current reference into the page
     python scripts/make_formats_doc.py --check   # exit status 1 if the page is out of date
 
-The reference is :func:`workbench.io.case.case_keys_markdown` (rendered from the
-case reader's own table, ``workbench.io.case.CASE_KEYS``); it goes between the
+The reference is :func:`workbench.io.case_keys.case_keys_markdown` (rendered from the
+case reader's own table, ``workbench.io.case_keys.CASE_KEYS``); it goes between the
 two marker comments :data:`BEGIN` and :data:`END`, and the rest of the page
 is left as it is. ``tests/test_formats_doc.py`` fails when the page and the
 reader disagree.
@@ -50,7 +50,7 @@ def split_page(text):
 def generated_block():
     """The block as the case reader renders it now (with the blank lines around it)."""
     sys.path.insert(0, str(ROOT))
-    from workbench.io.case import case_keys_markdown
+    from workbench.io.case_keys import case_keys_markdown  # after the path insert: this checkout's
     return "\n" + case_keys_markdown() + "\n"
 
 

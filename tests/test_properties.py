@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 
 from workbench.core.errors import InputError
 from workbench.io.case import case_from_dict
-from workbench.io.telemetry import read_gnss_log, read_telemetry_csv
+from workbench.io.gnss_log import read_gnss_log
+from workbench.io.telemetry_csv import read_telemetry_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE_CSV = (ROOT / "data" / "aist-like" / "telemetry.csv").read_text().splitlines()[:15]

@@ -19,18 +19,15 @@ from scipy.interpolate import make_smoothing_spline
 from scipy.spatial.transform import Rotation
 
 from workbench.core.errors import InputError
-from workbench.io.telemetry import (
-    Telemetry,
+from workbench.core.orbit import normalize_satellite_id
+from workbench.io.gnss_log import read_gnss_log, write_gnss_log
+from workbench.io.smoothing import (
     _SmoothingProblem,
     estimate_noise_sigma_differences,
-    normalize_satellite_id,
-    read_gnss_log,
-    read_telemetry_csv,
     smooth_and_resample,
     smooth_spline,
-    write_gnss_log,
-    write_telemetry_csv,
 )
+from workbench.io.telemetry_csv import Telemetry, read_telemetry_csv, write_telemetry_csv
 
 EPOCH = datetime(2013, 5, 16, 21, 13, tzinfo=UTC)
 COLS = ["I1", "I2", "I3", "I4", "I5", "I6"]

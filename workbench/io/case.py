@@ -4,57 +4,78 @@ The case file uses human units (degrees, deg/s); :class:`Case` holds SI
 (rad, rad/s) so the library never converts again. Every problem is an
 :class:`~workbench.core.errors.InputError` naming the file and the key.
 
-:data:`CASE_KEYS` lists every table and key the reader accepts, with its
-type, default, unit and meaning; the reader's unknown-key check is derived
-from it, and :func:`case_keys_markdown` renders it as the key reference of
-``docs/formats.md`` (``scripts/make_formats_doc.py`` writes it there).
+The tables and keys the reader accepts are :data:`CASE_KEYS` of
+:mod:`workbench.io.case_keys` (their types, defaults, units and meanings,
+and the key reference of ``docs/formats.md``); the reader's unknown-key
+check is derived from it. :func:`case_to_dict` and :func:`dump_case` write
+a case back.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import os
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any, NoReturn, cast
 
 import numpy as np
+import tomli_w
 
+from workbench.core.environment import check_arc_epoch
 from workbench.core.errors import InputError
-from workbench.core.parameters import (  # noqa: F401 - the case reader's names for them
+from workbench.core.orbit import datetime_utc, parse_tle
+from workbench.core.parameters import (
     PARAMETER_ORDER,
     PARAMETERS,
     PERIODIC,
     TUMBLER_PARAMETERS,
     ParameterSpec,
 )
+from workbench.io.birds import BIRDS_PANELS
+from workbench.io.case_keys import (
+    ALBEDO_MODELS,
+    ALBEDO_PROFILES,
+    AXIS_ESTIMATORS,
+    CASE_KEYS,
+    CASE_TABLES,
+    DE_OBJECTIVES,
+    DE_STRATEGIES,
+    DEFAULT_ESTIMATED,
+    DEFAULT_PANELS,
+    DEFAULT_VALUES,
+    FIELD_MODELS,
+    FORMATS,
+    FRAMES,
+    GNSS_OBJECTIVES,
+    MAX_RATE_DEG_S,
+    METHODS,
+    NOMINAL_NAMES,
+    PARAMETER_MEANINGS,
+    SHADOW_MODELS,
+    TORQUES,
+    Key,
+    Text,
+    case_keys_markdown,
+)
 
-#: Which parameters are estimated by default, per method; the others are
-#: fixed at DEFAULT_VALUES.
-DEFAULT_ESTIMATED = {
-    "solar": ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu", "p"),
-    "gnss": ("wx", "wy", "wz", "psi", "alpha", "phi"),
-}
-DEFAULT_VALUES = {"A": 0.3, "lambda": 0.832, "mu": 0.214, "p": 0.0, "k_a": 0.0}
-
-DEFAULT_PANELS = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
-
-ALBEDO_MODELS = ("none", "view-factor", "lambert")
-ALBEDO_PROFILES = ("uniform", "zonal")
-SHADOW_MODELS = ("cylindrical", "conical")
-FIELD_MODELS = ("igrf", "dipole")
-TORQUES = ("gravity", "magnetic", "aero")
-METHODS = ("solar", "gnss")
-FRAMES = ("orbital", "inertial-sun")
-FORMATS = ("csv", "birds")
-NOMINAL_NAMES = ("nominal", "nominal-gps", "nominal-glonass", "nominal-galileo", "nominal-beidou")
-AXIS_ESTIMATORS = ("lsq", "cone")
-GNSS_OBJECTIVES = ("axis", "visibility")
+__all__ = [
+    # the reader and writer
+    "Case", "DESettings", "Parameter", "case_from_dict", "case_to_dict", "dump_case", "load_case",
+    # the case reader's names for the parameter table (workbench.core.parameters)
+    "PARAMETERS", "PARAMETER_ORDER", "PERIODIC", "TUMBLER_PARAMETERS", "ParameterSpec",
+    # the keys it accepts (workbench.io.case_keys)
+    "ALBEDO_MODELS", "ALBEDO_PROFILES", "AXIS_ESTIMATORS", "CASE_KEYS", "CASE_TABLES", "DEFAULT_ESTIMATED",
+    "DEFAULT_PANELS", "DEFAULT_VALUES", "DE_OBJECTIVES", "DE_STRATEGIES", "FIELD_MODELS", "FORMATS", "FRAMES",
+    "GNSS_OBJECTIVES", "MAX_RATE_DEG_S", "METHODS", "NOMINAL_NAMES", "PARAMETER_MEANINGS", "SHADOW_MODELS",
+    "TORQUES", "Key", "Text", "case_keys_markdown",
+]
 
 
 @dataclass
@@ -177,206 +198,6 @@ def _clean(x):
     return float(f"{x:.12g}")
 
 
-# --------------------------------------------------------------------------
-# the keys of a case file: what the reader accepts, and the reference of
-# docs/formats.md ("Case file"), generated from this table by
-# scripts/make_formats_doc.py
-
-
-@dataclass(frozen=True)
-class Text:
-    """A default that is a rule rather than a value (rendered as written)."""
-
-    text: str
-
-
-@dataclass(frozen=True)
-class Key:
-    """One key of a case-file table.
-
-    Attributes
-    ----------
-    name : str
-    type : str
-        The TOML value it takes, in words (``"number"``, ``"[x, y, z]"``...).
-    default : object
-        What the reader applies when the key is absent, in case-file units:
-        a value, a :class:`Text` describing a rule, or None (no default).
-    unit : str
-        Unit in the case file ("" for none).
-    meaning : str
-        One line.
-    choices : tuple of str
-        The allowed strings, for a key that takes one of a fixed set.
-    """
-
-    name: str
-    type: str
-    default: object
-    unit: str = ""
-    meaning: str = ""
-    choices: tuple[str, ...] = ()
-
-
-#: Allowed ``[de].strategy`` and ``[de].objective``.
-DE_STRATEGIES = ("robust", "published")
-DE_OBJECTIVES = ("auto", "smoothed", "raw")
-
-#: One line per estimable parameter (``[parameters]`` and ``[truth]``).
-PARAMETER_MEANINGS = {
-    "wx": "initial absolute angular velocity, body x component",
-    "wy": "initial absolute angular velocity, body y component",
-    "wz": "initial absolute angular velocity, body z component",
-    "psi": "first Euler angle of the initial attitude (about Y), q = qY(psi) qZ(alpha) qY(phi)",
-    "alpha": "second Euler angle of the initial attitude (about Z)",
-    "phi": "third Euler angle of the initial attitude (about Y)",
-    "A": "mean Earth albedo",
-    "lambda": "inertia ratio Ix/Iz",
-    "mu": "inertia parameter (Iy - Iz)/Ix",
-    "p": "magnetic parameter: the dipole of the coils is lambda p H, H the angular momentum",
-    "k_a": "aerodynamic parameter Cd S / (2 Ix)",
-}
-
-_PARAMETER_TYPE = "`{ bounds = [lo, hi] }`, `{ value = x }` or a number (the value)"
-_VECTOR = "`[x, y, z]`"
-_BIRDS_COLUMNS = "Ipy, Ipx, Imz, Imx, Ipz"
-
-#: What each table is for (one line, for the reference).
-CASE_TABLES = {
-    "case": "The run: its name, method, frame and arc.",
-    "orbit": "The orbit of the satellite: give exactly one of the three keys (none with frame \"inertial-sun\").",
-    "spacecraft": "Panels, GNSS antenna and centre of pressure, in body axes.",
-    "model": "Environment and torque models.",
-    "telemetry": "The measurement file and its preprocessing.",
-    "gnss": "Method G only: constellations, antenna visibility and the fit's objective.",
-    "parameters": "The parameter vector: each parameter estimated within bounds or fixed at a value.",
-    "de": "The differential-evolution search and the local polish.",
-    "truth": "Known true values (for `workbench simulate` and for comparison), case units.",
-    "tumbler": "Free-tumbler model only (`[case].frame = \"inertial-sun\"`).",
-}
-
-#: Every table and key the reader accepts, in reading order.
-CASE_KEYS = {
-    "case": (
-        Key("name", "string", "case", "", "label of the case in results, reports and messages"),
-        Key("method", "string", "solar", "", "S (solar-panel currents) or G (GNSS visibility)", METHODS),
-        Key("start", "ISO 8601 UTC time (string or TOML date-time)",
-            Text("first telemetry sample"), "", "start of the arc, t = 0; naive times are UTC"),
-        Key("duration_s", "number > 0", Text("to the last telemetry sample"), "s", "length of the arc"),
-        Key("step_s", "number > 0", 10.0, "s", "step of the model grid (integration and smoothed telemetry)"),
-        Key("frame", "string", "orbital", "",
-            "attitude relative to the orbital frame, or the free tumbler (Sun fixed in inertial space)",
-            FRAMES),
-    ),
-    "orbit": (
-        Key("tle", "list of 2 or 3 strings", None, "", "a two-line element set (a name line may come first)"),
-        Key("tle_file", "file name", None, "", "a file holding one two- or three-line element set"),
-        Key("state", "`{ epoch = \"...\", r_m = [x, y, z], v_m_s = [vx, vy, vz] }`", None, "m, m/s",
-            "a GCRS state vector at epoch (ISO 8601 UTC), propagated with J2 and J4"),
-    ),
-    "spacecraft": (
-        Key("imax_a", "number > 0, or one per panel", 0.95, "A",
-            "panel current in full normal sunlight; 0.5 with format \"birds\""),
-        Key("panels", f"list of {_VECTOR}", DEFAULT_PANELS, "",
-            "outward panel normals in body axes (normalised); with format \"birds\" the BIRDS layout"),
-        Key("panel_columns", "list of strings, one per panel", Text("I1, I2, ... (one per panel)"), "",
-            f"telemetry column of each panel, in the order of panels; with format \"birds\" {_BIRDS_COLUMNS}"),
-        Key("antenna_axis", _VECTOR, [0.0, 1.0, 0.0], "", "boresight of the GNSS antenna in body axes (normalised)"),
-        Key("antenna_half_angle_deg", "number in (0, 180]", 90.0, "deg",
-            "half angle of the antenna's visibility cone"),
-        Key("center_of_pressure_m", _VECTOR, [0.0, 0.1, 0.0], "m",
-            "centre of pressure from the centre of mass, body axes (aerodynamic torque)"),
-    ),
-    "model": (
-        Key("albedo", "string", "lambert", "", "Earth albedo irradiance on the panels", ALBEDO_MODELS),
-        Key("albedo_profile", "string", "uniform", "", "albedo over the Earth: constant, or varying with latitude",
-            ALBEDO_PROFILES),
-        Key("shadow", "string", "conical", "", "Earth shadow model", SHADOW_MODELS),
-        Key("torques", "list of strings", ["gravity", "magnetic"], "",
-            "external torques; the gravity gradient is always on and must be listed", TORQUES),
-        Key("magnetic_field", "string", "igrf", "", "geomagnetic field model of the magnetic torque", FIELD_MODELS),
-    ),
-    "telemetry": (
-        Key("file", "file name", None, "",
-            "the telemetry CSV (method S), GNSS log CSV (method G) or BIRDS export; or `--telemetry`"),
-        Key("time_column", "string", "time", "", "name of the time column (csv format)"),
-        Key("max_gap_s", "number > 0", 300.0, "s", "longest gap between samples the smoothing spline bridges"),
-        Key("format", "string", "csv", "",
-            "the workbench's CSV, or the BIRDS export (free tumbler, method S)", FORMATS),
-        Key("window_s", "`[start, end]`, start < end", Text("the whole file"), "s",
-            "part of the file to fit, from the first sample; the free tumbler's arc"),
-        Key("sampling_s", "number > 0", 60.0, "s", "sampling interval of what `workbench simulate` writes"),
-        Key("noise_sigma_a", "number > 0, or one per panel", Text("estimated from the data"), "A",
-            "white-noise sigma of the currents (the noise-floor test)"),
-    ),
-    "gnss": (
-        Key("constellations", "list of strings", ["nominal"], "",
-            f"TLE files of the GNSS satellites, or built-in geometries: {', '.join(NOMINAL_NAMES)}"),
-        Key("grazing_altitude_km", "number >= 0", 50.0, "km",
-            "a line of sight passing lower than this over the Earth is blocked"),
-        Key("loss_of_lock", "number in [0, 1)", 0.0, "",
-            "probability that a visible satellite is not tracked at an epoch"),
-        Key("axis_estimator", "string", "cone", "",
-            "per-epoch antenna-axis estimate: least squares (published) or cone fit", AXIS_ESTIMATORS),
-        Key("objective", "string", "axis", "",
-            "fit the axis series (published two-step) or the tracked/untracked pattern itself",
-            GNSS_OBJECTIVES),
-        Key("edge_width_deg", "number > 0", 3.0, "deg",
-            "angular width of the soft cone edge in the visibility objective"),
-    ),
-    "parameters": tuple(
-        Key(n, _PARAMETER_TYPE, Text("by method, see below"), PARAMETERS[n].unit, PARAMETER_MEANINGS[n])
-        for n in PARAMETERS),
-    "de": (
-        Key("population", "integer >= 5", 140, "", "population size"),
-        Key("F", "number in (0, 2]", 0.5, "", "mutation factor (strategy \"published\"; robust dithers it)"),
-        Key("crossover", "number in [0, 1]", 0.9, "", "crossover probability"),
-        Key("tol", "number >= 0", 0.001, "as J",
-            "stop when the best J improved by less than this over patience generations"),
-        Key("patience", "integer >= 1", 30, "", "generations of the stop rule"),
-        Key("max_generations", "integer >= 1", 2000, "", "generations per run at most"),
-        Key("seed", "integer >= 0", 1, "", "random seed (run k uses seed + k)"),
-        Key("polish", "boolean", True, "", "finish with a least-squares polish and its covariance"),
-        Key("strategy", "string", "robust", "",
-            "robust: current-to-best/1 with restarts and scans; published: rand/1/bin, one run", DE_STRATEGIES),
-        Key("restarts", "integer >= 1", 4, "", "DE runs at most (robust), until the noise floor is reached"),
-        Key("min_generations", "integer", 100, "", "generations before the stop rule applies (robust)"),
-        Key("objective", "string", "auto", "",
-            "what DE fits: the smoothed grid or the raw samples; auto: smoothed for published, raw for robust",
-            DE_OBJECTIVES),
-    ),
-    "truth": tuple(
-        Key(n, "number", Text("the fixed value of [parameters]"), PARAMETERS[n].unit, PARAMETER_MEANINGS[n])
-        for n in PARAMETERS),
-    "tumbler": (
-        Key("imax", "`\"estimate\"` or one number per panel", "estimate", "A",
-            "per-panel peak current: solved for each candidate, or fixed"),
-        Key("offset", "`\"eclipse\"`, `\"estimate\"` or one number per panel", "eclipse", "A",
-            "per-panel zero offset: from the eclipse, solved for, or fixed"),
-        Key("albedo", "boolean", True, "", "albedo nuisance term (off when [model].albedo = \"none\")"),
-        Key("power", "string", "share", "",
-            "power-system limit: load shared by the panels, a common ceiling isat, or none",
-            ("share", "ceiling", "none")),
-        Key("loss", "string", "soft_l1", "", "loss of the final joint polish", ("linear", "soft_l1", "huber")),
-        Key("f_scale_a", "number > 0", 0.01, "A", "residual scale of the robust loss"),
-        Key("imax_max_a", "number > 0", 0.8, "A", "upper bound of a solved per-panel peak current"),
-        Key("altitude_m", "number > 0", 400e3, "m", "altitude of the albedo view factor"),
-        Key("arc_s", "number > 0", 180.0, "s", "arc length from the first sunlit span when window_s is not given"),
-        Key("continuation_s", "list of numbers > 0", [30.0, 60.0, 110.0], "s",
-            "head lengths of the arc continuation stages, then the whole arc"),
-        Key("restarts", "integer >= 1", 3, "", "DE restarts"),
-        Key("population", "integer >= 5", 60, "", "DE population size"),
-        Key("max_generations", "integer >= 1", 200, "", "generations per stage at most"),
-        Key("patience", "integer >= 1", 20, "", "generations of the stop rule"),
-        Key("nadir_theta", _PARAMETER_TYPE, Text("bounds [0, 180]"), "deg",
-            "albedo direction: angle from the Sun line"),
-        Key("nadir_az", _PARAMETER_TYPE, Text("bounds [0, 360]"), "deg",
-            "albedo direction: azimuth about the Sun line"),
-        Key("isat", _PARAMETER_TYPE, Text("bounds [0.1, 0.8] with power = \"ceiling\", else off"), "A",
-            "common current ceiling of the power system"),
-        Key("seed", "integer >= 0", Text("[de].seed"), "", "random seed"),
-    ),
-}
 
 #: Table -> accepted key names (the reader's unknown-key check).
 _KEYS = {table: {k.name for k in keys} for table, keys in CASE_KEYS.items()}
@@ -501,28 +322,50 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
                    allowed_dirs: Sequence[str | os.PathLike[str]] | None = None) -> Case:
     """Build a :class:`Case` from a parsed TOML document (dict).
 
-    ``allowed_dirs``: see :func:`load_case`.
+    ``allowed_dirs``: see :func:`load_case`. The tables are read in the
+    order of :data:`CASE_KEYS`; the first problem found is raised.
     """
-    from workbench.core.orbit import datetime_utc, parse_tle  # late: orbit imports skyfield
-
     rd = _Reader(doc, source)
     unknown = sorted(set(doc) - set(_KEYS))
     if unknown:
         raise InputError(f"unknown table; expected one of {', '.join(_KEYS)}",
                          source, f"key [{unknown[0]}]")
     base = base_dir or (path.parent if path else Path.cwd())
-
-    def local(key, name):
-        # resolve a file name the case gives; with allowed_dirs, refuse one outside them
-        # (symlinks and ".." resolved first) before anything reads it
-        p = (base / name).resolve()
-        if allowed_dirs is not None and not any(p.is_relative_to(Path(d).resolve())
-                                                for d in allowed_dirs):
-            rd.fail(key, f"{name!r} is outside the folders this server may read")
-        return p
+    local = functools.partial(_local_file, rd, base, allowed_dirs)
     c = Case(path=path.resolve() if path else (base / "case.toml"), source=str(source))
+    _read_case_table(rd, rd.table("case"), c)
+    _read_orbit(rd, rd.table("orbit"), c, local)
+    t = rd.table("spacecraft")
+    birds = isinstance(doc.get("telemetry"), dict) and doc["telemetry"].get("format") == "birds"
+    _read_spacecraft(rd, t, c, birds)
+    _read_model(rd, rd.table("model"), c)
+    _read_telemetry(rd, rd.table("telemetry"), c, local)
+    _read_gnss(rd, rd.table("gnss"), c, local)
+    t = rd.table("parameters")
+    c.parameters = _read_parameters(rd, t, c.method)
+    c.explicit_parameters = set(t)
+    if "tumbler" in doc:
+        c.tumbler = dict(rd.table("tumbler"))
+    c.de = _read_de(rd, rd.table("de"))
+    if "truth" in doc:
+        c.truth = _read_truth(rd, rd.table("truth"))
+    _check_together(rd, c)
+    return c
 
-    t = rd.table("case")
+
+def _local_file(rd: _Reader, base: Path, allowed_dirs: Sequence[str | os.PathLike[str]] | None,
+                key: str, name: str) -> Path:
+    """Resolve a file name the case gives; with ``allowed_dirs``, refuse one outside them
+    (symlinks and ".." resolved first) before anything reads it."""
+    p = (base / name).resolve()
+    if allowed_dirs is not None and not any(p.is_relative_to(Path(d).resolve())
+                                            for d in allowed_dirs):
+        rd.fail(key, f"{name!r} is outside the folders this server may read")
+    return p
+
+
+def _read_case_table(rd: _Reader, t: dict[str, Any], c: Case) -> None:
+    """``[case]``: name, method, frame and the arc."""
     c.name = rd.string("case", t, "name", c.name)
     c.method = rd.string("case", t, "method", c.method, METHODS)
     c.frame = rd.string("case", t, "frame", c.frame, FRAMES)
@@ -535,7 +378,9 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
     c.duration_s = rd.number("case", t, "duration_s", None, positive=True)
     c.step_s = rd.number("case", t, "step_s", c.step_s, positive=True)
 
-    t = rd.table("orbit")
+
+def _read_orbit(rd: _Reader, t: dict[str, Any], c: Case, local: Callable[[str, str], Path]) -> None:
+    """``[orbit]``: exactly one of a TLE, a TLE file or a state vector."""
     given = [k for k in ("tle", "tle_file", "state") if k in t]
     if len(given) > 1:
         rd.fail("[orbit]", f"give exactly one of tle, tle_file, state (got {', '.join(given)})")
@@ -543,7 +388,7 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
         v = t["tle"]
         if not (isinstance(v, list) and all(isinstance(s, str) for s in v)):
             rd.fail("[orbit].tle", "expected a list of two or three strings (the TLE lines)")
-        _, l1, l2 = parse_tle(v, source=f"{source}: key [orbit].tle")
+        _, l1, l2 = parse_tle(v, source=f"{rd.source}: key [orbit].tle")
         c.tle = (l1, l2)
     elif "tle_file" in t:
         v = t["tle_file"]
@@ -570,11 +415,11 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
             rd.fail("[orbit].state.r_m", f"|r| = {np.linalg.norm(r):.0f} m is not an Earth orbit")
         c.state = {"epoch": epoch, "r_m": r, "v_m_s": v}
 
-    t = rd.table("spacecraft")
-    birds = isinstance(doc.get("telemetry"), dict) and doc["telemetry"].get("format") == "birds"
+
+def _read_spacecraft(rd: _Reader, t: dict[str, Any], c: Case, birds: bool) -> None:
+    """``[spacecraft]``: panels (the BIRDS layout by default with format "birds"), antenna, centre of pressure."""
     if birds and "panels" not in t:
-        # the BIRDS layout by default (workbench.io.telemetry.BIRDS_PANELS; docs/formats.md, "BIRDS CSV export")
-        from workbench.io.telemetry import BIRDS_PANELS
+        # the BIRDS layout by default (workbench.io.birds.BIRDS_PANELS; docs/formats.md, "BIRDS CSV export")
         c.panels = np.array([n for _, n in BIRDS_PANELS.values()], dtype=float)
         if "panel_columns" not in t:
             t = dict(t, panel_columns=list(BIRDS_PANELS))
@@ -607,7 +452,9 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
     c.center_of_pressure_m = rd.vectors("spacecraft", t, "center_of_pressure_m",
                                         c.center_of_pressure_m, unit=False)
 
-    t = rd.table("model")
+
+def _read_model(rd: _Reader, t: dict[str, Any], c: Case) -> None:
+    """``[model]``: environment and torque models."""
     c.albedo = rd.string("model", t, "albedo", c.albedo, ALBEDO_MODELS)
     c.albedo_profile = rd.string("model", t, "albedo_profile", c.albedo_profile, ALBEDO_PROFILES)
     c.shadow = rd.string("model", t, "shadow", c.shadow, SHADOW_MODELS)
@@ -620,7 +467,10 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
             rd.fail("[model].torques", "the gravity-gradient torque is always on; list \"gravity\"")
         c.torques = tuple(x for x in TORQUES if x in v)
 
-    t = rd.table("telemetry")
+
+def _read_telemetry(rd: _Reader, t: dict[str, Any], c: Case, local: Callable[[str, str], Path]) -> None:
+    """``[telemetry]``: the measurement file and its preprocessing (after ``[spacecraft]``: one sigma per panel)."""
+    k = len(c.panels)
     if "file" in t:
         if not isinstance(t["file"], str) or not t["file"]:
             rd.fail("[telemetry].file", "expected a file name")
@@ -643,7 +493,9 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
                     f"expected one positive number or {k} (one per panel), A; got {v!r}")
         c.noise_sigma_a = np.broadcast_to(vals, (k,)).copy()
 
-    t = rd.table("gnss")
+
+def _read_gnss(rd: _Reader, t: dict[str, Any], c: Case, local: Callable[[str, str], Path]) -> None:
+    """``[gnss]``: constellations, visibility and the objective of method G."""
     if "constellations" in t:
         v = t["constellations"]
         if not (isinstance(v, list) and v and all(isinstance(s, str) for s in v)):
@@ -665,13 +517,9 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
     c.gnss_objective = rd.string("gnss", t, "objective", c.gnss_objective, GNSS_OBJECTIVES)
     c.edge_width_deg = rd.number("gnss", t, "edge_width_deg", c.edge_width_deg, positive=True)
 
-    t = rd.table("parameters")
-    c.parameters = _read_parameters(rd, t, c.method)
-    c.explicit_parameters = set(t)
-    if "tumbler" in doc:
-        c.tumbler = dict(rd.table("tumbler"))
 
-    t = rd.table("de")
+def _read_de(rd: _Reader, t: dict[str, Any]) -> DESettings:
+    """``[de]``: the search settings, typed by the fields of :class:`DESettings`."""
     d = DESettings()
     for f in dataclasses.fields(DESettings):
         if f.type in ("int",):
@@ -685,16 +533,21 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
         else:
             setattr(d, f.name, rd.string("de", t, f.name, getattr(d, f.name)))
     _check_de(rd, d)
-    c.de = d
+    return d
 
-    if "truth" in doc:
-        t = rd.table("truth")
-        truth = {}
-        for name, v in t.items():
-            if not _is_number(v):
-                rd.fail(f"[truth].{name}", f"expected a number, got {v!r}")
-            truth[name] = float(v) * PARAMETERS[name].to_si
-        c.truth = truth
+
+def _read_truth(rd: _Reader, t: dict[str, Any]) -> dict[str, float]:
+    """``[truth]``: known true values, converted to SI."""
+    truth = {}
+    for name, v in t.items():
+        if not _is_number(v):
+            rd.fail(f"[truth].{name}", f"expected a number, got {v!r}")
+        truth[name] = float(v) * PARAMETERS[name].to_si
+    return truth
+
+
+def _check_together(rd: _Reader, c: Case) -> None:
+    """What no single table can check: the free-tumbler table, the format of method G, the arc's epoch."""
     if c.tumbler and c.frame != "inertial-sun":
         rd.fail("[tumbler]", "applies to the free-tumbler model only; set [case].frame = "
                 "\"inertial-sun\" or remove the table")
@@ -702,13 +555,11 @@ def case_from_dict(doc: dict[str, Any], *, source: str = "case", path: Path | No
         rd.fail("[telemetry].format", "\"birds\" is solar-panel telemetry; method \"gnss\" reads a "
                 "tracked-satellite log (format \"csv\")")
     if c.start is not None:
-        from workbench.core.environment import check_arc_epoch
         try:
             check_arc_epoch(c.start, c.duration_s or 0.0,
                             igrf="magnetic" in c.torques and c.magnetic_field == "igrf")
         except InputError as e:
             rd.fail("[case].start", e.message)
-    return c
 
 
 def _is_number(v):
@@ -719,8 +570,6 @@ def _is_numeric(v):
     return _is_number(v) or (isinstance(v, list) and all(_is_number(x) for x in v))
 
 
-#: Largest body rate a parameter box may reach, deg/s (see _read_parameters).
-MAX_RATE_DEG_S = 30.0
 
 
 def _read_parameters(rd, t, method):
@@ -776,101 +625,6 @@ def _check_de(rd, d):
         rd.fail("[de].strategy", f"{d.strategy!r} is not one of {', '.join(DE_STRATEGIES)}")
     if d.objective not in DE_OBJECTIVES:
         rd.fail("[de].objective", f"{d.objective!r} is not one of {', '.join(DE_OBJECTIVES)}")
-
-
-# --------------------------------------------------------------------------
-# the key reference of docs/formats.md
-
-
-def _value_markdown(v):
-    """A default as it reads in the reference: TOML in backticks, or the rule's words."""
-    if v is None:
-        return "none"
-    if isinstance(v, Text):
-        return v.text
-    return f"`{_toml_text(v)}`"
-
-
-def _toml_text(v):
-    """``v`` written as TOML (floats without representation noise)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return f'"{v}"'
-    if isinstance(v, float):
-        return f"{v:g}"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_text(x) for x in v) + "]"
-    return str(v)
-
-
-def _type_markdown(key):
-    """The type cell: the type, then the allowed strings if any."""
-    if not key.choices:
-        return key.type
-    return f"{key.type}: " + ", ".join(f'`"{c}"`' for c in key.choices)
-
-
-def _key_table(keys):
-    """Markdown table rows of a sequence of :class:`Key`."""
-    rows = ["| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
-    for k in keys:
-        rows.append(f"| `{k.name}` | {_type_markdown(k)} | {_value_markdown(k.default)} | {k.unit} | {k.meaning} |")
-    return rows
-
-
-def _parameter_default(name, method):
-    """A parameter's default for ``method``: its default bounds when estimated, else its fixed value."""
-    lo, hi = PARAMETERS[name].bounds
-    if name in DEFAULT_ESTIMATED[method]:
-        return f"`[{lo:g}, {hi:g}]`"
-    return f"fixed `{DEFAULT_VALUES.get(name, 0.0):g}`"
-
-
-def _parameter_rows():
-    """The ``[parameters]`` reference: one row per entry of :data:`PARAMETERS`."""
-    rows = ["| parameter | unit | meaning | default, method S | default, method G | default, free tumbler |",
-            "|---|---|---|---|---|---|"]
-    for name in PARAMETERS:
-        if name in TUMBLER_PARAMETERS:
-            lo, hi = TUMBLER_PARAMETERS[name].bounds
-            tumbler = f"`[{lo:g}, {hi:g}]`"
-        else:
-            tumbler = "fixed `0`"
-        rows.append(f"| `{name}` | {PARAMETERS[name].unit} | {PARAMETER_MEANINGS[name]} | "
-                    f"{_parameter_default(name, 'solar')} | {_parameter_default(name, 'gnss')} | {tumbler} |")
-    return rows
-
-
-def case_keys_markdown() -> str:
-    """The Markdown key reference of ``docs/formats.md``, from :data:`CASE_KEYS` and :data:`PARAMETERS`.
-
-    ``scripts/make_formats_doc.py`` writes it between the page's marker
-    comments; ``tests/test_formats_doc.py`` checks the page holds it.
-
-    Returns
-    -------
-    str
-        Markdown, ending with a newline.
-    """
-    out = ["Every table and key the reader accepts; any other is refused, with the list of those expected. "
-           "Every table is optional. Defaults are what the reader applies when a key is absent."]
-    for table, keys in CASE_KEYS.items():
-        out += ["", f"#### `[{table}]`", "", CASE_TABLES[table], ""]
-        if table == "parameters":
-            out += ["Each entry is `name = { bounds = [lo, hi] }` (estimated within the bounds), "
-                    "`name = { value = x }` or `name = x` (fixed). A parameter left out takes the default of "
-                    "its method; the free tumbler fixes `psi` (the rotation about the Sun line) at 0. "
-                    f"Rate bounds beyond ±{MAX_RATE_DEG_S:g} deg/s are refused.", ""]
-            out += _parameter_rows()
-        elif table == "truth":
-            names = ", ".join(f"`{k.name}`" + (f" ({k.unit})" if k.unit else "") for k in keys)
-            out += [f"A number for any of {names}: the same names and units as `[parameters]`. "
-                    "`workbench simulate` needs one for every estimated parameter and takes the fixed value "
-                    "of the others."]
-        else:
-            out += _key_table(keys)
-    return "\n".join(out) + "\n"
 
 
 # --------------------------------------------------------------------------
@@ -941,7 +695,5 @@ def _relative(p, base):
 
 
 def dump_case(case: Case) -> str:
-
     """TOML text of :func:`case_to_dict`."""
-    import tomli_w
     return tomli_w.dumps(case_to_dict(case))

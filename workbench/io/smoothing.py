@@ -417,79 +417,105 @@ def smooth_and_resample(t_s: ArrayLike, currents: ArrayLike, grid_step_s: float 
     given_sigma = None
     if noise_sigma is not None:
         given_sigma = np.broadcast_to(np.asarray(noise_sigma, float), (k,)).copy()
+    criterion = _smoothing_criterion(smoothing, given_sigma)
+    valid = np.isfinite(y_all)
+    t_grid = _common_grid(t_s, valid, grid_step_s, t_start, t_end)
+    values = np.full((t_grid.size, k), np.nan)
+    channels = []
+    for ch in range(k):
+        sigma = None if given_sigma is None else float(given_sigma[ch])
+        # values[:, ch] is a view: the channel's spline values are written into it
+        channels.append(_smooth_channel(t_s[valid[:, ch]], y_all[valid[:, ch], ch], t_grid, values[:, ch],
+                                        max_gap_s, break_times, smoothing, criterion, sigma))
+    sigma_out = np.full(k, np.nan)
+    for ch, c in enumerate(channels):
+        if given_sigma is not None:
+            sigma_out[ch] = given_sigma[ch]
+        elif c.n_samples:
+            sigma_out[ch] = c.noise_sigma
+    mask = np.isfinite(values)
+    return Resampled(t_grid=t_grid, values=values, mask=mask, noise_sigma=sigma_out,
+                     resolved=np.array([c.resolved for c in channels], dtype=bool),
+                     segments=[c.segments for c in channels], dropped=[c.dropped for c in channels],
+                     lam=[c.lam for c in channels], dof=[c.dof for c in channels],
+                     n_samples=np.array([c.n_samples for c in channels], dtype=int))
+
+
+def _smoothing_criterion(smoothing, given_sigma):
+    """How lam is chosen: ``"gcv"``, ``"ubr"``, or None when ``smoothing`` fixes it (a number)."""
     if isinstance(smoothing, str):
         if smoothing not in ("gcv", "ubr"):
             raise ValueError(f"smoothing must be None, 'gcv', 'ubr' or a number, "
                              f"not {smoothing!r}")
         if smoothing == "ubr" and given_sigma is None:
             raise ValueError("smoothing='ubr' needs noise_sigma")
-        criterion = smoothing
-    elif smoothing is None:
-        criterion = "gcv" if given_sigma is None else "ubr"
-    else:
-        criterion = None
-        if not float(smoothing) >= 0:
-            raise ValueError("a fixed smoothing parameter must be >= 0")
+        return smoothing
+    if smoothing is None:
+        return "gcv" if given_sigma is None else "ubr"
+    if not float(smoothing) >= 0:
+        raise ValueError("a fixed smoothing parameter must be >= 0")
+    return None
 
-    valid = np.isfinite(y_all)
+
+def _common_grid(t_s, valid, grid_step_s, t_start, t_end):
+    """``t_start + j * grid_step_s`` up to ``t_end``; by default from the first to the last valid sample."""
     any_valid = np.flatnonzero(valid.any(axis=1))
     first = t_s[any_valid[0]] if any_valid.size else t_s[0]
     last = t_s[any_valid[-1]] if any_valid.size else t_s[-1]
     t0 = first if t_start is None else float(t_start)
     t1 = last if t_end is None else float(t_end)
     n = int(math.floor((t1 - t0) / grid_step_s + 1e-9)) + 1 if t1 >= t0 else 0
-    t_grid = t0 + grid_step_s * np.arange(n)
-    values = np.full((n, k), np.nan)
+    return t0 + grid_step_s * np.arange(n)
+
+
+@dataclass
+class _SmoothedChannel:
+    """One channel's share of :class:`Resampled` (see there)."""
+
+    segments: list[tuple[float, float]]
+    dropped: list[tuple[float, float, int]]
+    lam: list[float]
+    dof: list[float]
+    n_samples: int
+    resolved: bool
+    #: from the residuals; NaN without samples or when the channel's sigma was given
+    noise_sigma: float
+
+
+def _smooth_channel(t, y, t_grid, out, max_gap_s, break_times, smoothing, criterion, sigma):
+    """Smooth one channel's valid samples ``(t, y)`` segment by segment into ``out`` (its grid column).
+
+    ``sigma``: the channel's given noise sigma, or None. Returns a :class:`_SmoothedChannel`.
+    """
     # Float round-off of t0 + j*step must not push a point that is on a
     # segment end off it; 1 us of "extrapolation" is immaterial.
     tol = 1e-6
-
-    sigma_out = np.full(k, np.nan)
-    resolved = np.zeros(k, dtype=bool)
     segments, dropped, lams, dofs = [], [], [], []
-    n_samples = np.zeros(k, dtype=int)
-    for ch in range(k):
-        t = t_s[valid[:, ch]]
-        y = y_all[valid[:, ch], ch]
-        ch_segments, ch_dropped, ch_lam, ch_dof = [], [], [], []
-        residuals, pseudo, dof_res, n_used = [], [], 0.0, 0
-        for start, stop in _split_segments(t, max_gap_s, break_times):
-            ts, ys = t[start:stop], y[start:stop]
-            if ts.size < MIN_SEGMENT_POINTS:
-                ch_dropped.append((float(ts[0]), float(ts[-1]), int(ts.size)))
-                continue
-            sigma_seg = None if given_sigma is None else float(given_sigma[ch])
-            lam = float(cast(float, smoothing)) if criterion is None else None   # no criterion: a number
-            spline, g, lam, df = smooth_spline(ts, ys, lam=lam, criterion=criterion or "gcv",
-                                               sigma=sigma_seg)
-            inside = (t_grid >= ts[0] - tol) & (t_grid <= ts[-1] + tol)
-            values[inside, ch] = spline(np.clip(t_grid[inside], ts[0], ts[-1]))
-            ch_segments.append((float(ts[0]), float(ts[-1])))
-            ch_lam.append(lam)
-            ch_dof.append(df)
-            residuals.append(ys - g)
-            pseudo.append(_pseudo_residuals(ts, ys))
-            dof_res += ys.size - df
-            n_used += ys.size
-        n_samples[ch] = n_used
-        if n_used:
-            resolved[ch] = dof_res >= MIN_RESIDUAL_DOF_FRACTION * n_used
-            if given_sigma is not None:
-                sigma_out[ch] = given_sigma[ch]
-            elif resolved[ch]:
-                sigma_out[ch] = _trimmed_sigma(np.concatenate(residuals), dof_res)
-            else:
-                # Pseudo-residuals per segment, so that none spans a gap.
-                e = np.concatenate(pseudo)
-                sigma_out[ch] = _trimmed_sigma(e, e.size)
-        elif given_sigma is not None:
-            sigma_out[ch] = given_sigma[ch]
-        segments.append(ch_segments)
-        dropped.append(ch_dropped)
-        lams.append(ch_lam)
-        dofs.append(ch_dof)
-    mask = np.isfinite(values)
-    return Resampled(t_grid=t_grid, values=values, mask=mask, noise_sigma=sigma_out,
-                     resolved=resolved, segments=segments, dropped=dropped, lam=lams,
-                     dof=dofs, n_samples=n_samples)
-
+    residuals, pseudo, dof_res, n_used = [], [], 0.0, 0
+    for start, stop in _split_segments(t, max_gap_s, break_times):
+        ts, ys = t[start:stop], y[start:stop]
+        if ts.size < MIN_SEGMENT_POINTS:
+            dropped.append((float(ts[0]), float(ts[-1]), int(ts.size)))
+            continue
+        lam = float(cast(float, smoothing)) if criterion is None else None   # no criterion: a number
+        spline, g, lam, df = smooth_spline(ts, ys, lam=lam, criterion=criterion or "gcv", sigma=sigma)
+        inside = (t_grid >= ts[0] - tol) & (t_grid <= ts[-1] + tol)
+        out[inside] = spline(np.clip(t_grid[inside], ts[0], ts[-1]))
+        segments.append((float(ts[0]), float(ts[-1])))
+        lams.append(lam)
+        dofs.append(df)
+        residuals.append(ys - g)
+        pseudo.append(_pseudo_residuals(ts, ys))
+        dof_res += ys.size - df
+        n_used += ys.size
+    resolved = bool(n_used) and bool(dof_res >= MIN_RESIDUAL_DOF_FRACTION * n_used)
+    noise = math.nan
+    if n_used and sigma is None:        # a given sigma is returned unchanged
+        if resolved:
+            noise = _trimmed_sigma(np.concatenate(residuals), dof_res)
+        else:
+            # Pseudo-residuals per segment, so that none spans a gap.
+            e = np.concatenate(pseudo)
+            noise = _trimmed_sigma(e, e.size)
+    return _SmoothedChannel(segments=segments, dropped=dropped, lam=lams, dof=dofs, n_samples=n_used,
+                            resolved=resolved, noise_sigma=noise)
