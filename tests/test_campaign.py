@@ -26,6 +26,8 @@ from scipy import stats
 from workbench import campaign
 from workbench.campaign import (
     ERROR_COLUMNS,
+    GNSS_VARIANTS,
+    SOLAR_VARIANTS,
     Study,
     Variant,
     comparison,
@@ -36,8 +38,11 @@ from workbench.campaign import (
     summarise,
 )
 from workbench.cli import main
+from workbench.core.errors import InputError
+from workbench.core.frames import euler_from_quaternion, quaternion_about_axis, quaternion_multiply
 from workbench.io.case import load_case
-from workbench.viz.figures import campaign_report
+from workbench.simulation import simulate_gnss
+from workbench.viz.figures import campaign_report, histogram_counts
 
 ROOT = Path(__file__).resolve().parent.parent
 STUDY_CASE = ROOT / "data" / "aist-like" / "montecarlo.toml"
@@ -182,7 +187,6 @@ def test_report_numbers_match_the_parquet_rows(seeded, tmp_path):
 
 
 def test_histogram_counts_are_probabilities():
-    from workbench.viz.figures import histogram_counts
     x = np.array([0.0, 1.0, 1.0, 2.0, np.nan])
     edges, prob, M, s = histogram_counts(x, bins=2)
     assert prob.sum() == pytest.approx(1.0)
@@ -241,7 +245,6 @@ def test_killed_campaign_resumes_without_loss_or_duplicates(seeded, small_case_p
 
 
 def test_resume_refuses_other_settings(seeded, small_case_path, client):
-    from workbench.core.errors import InputError
     with pytest.raises(InputError, match="seed"):
         run_campaign(load_case(small_case_path), RUNS, seeded["out"], seed=2, client=client,
                      progress=False)
@@ -372,7 +375,6 @@ def test_app_campaign_tab_fills_histograms(client, small_case_path):
 
 
 def test_unreachable_scheduler_is_an_input_error(small_case_path, tmp_path):
-    from workbench.core.errors import InputError
     port = free_port()                   # a port nobody listens on
     with pytest.raises(InputError, match="cannot connect to the Dask scheduler"):
         run_campaign(load_case(small_case_path), 1, tmp_path / "x.parquet",
@@ -446,8 +448,6 @@ def test_gnss_errors_score_the_exact_twin_as_the_truth():
     # (simulated independently here, then compared)
     from types import SimpleNamespace
 
-    from workbench.core.frames import euler_from_quaternion, quaternion_about_axis, quaternion_multiply
-    from workbench.simulation import simulate_gnss
     case = load_case(GNSS_STUDY_CASE).replace(duration_s=600.0)
     st = draw_initial_state(1, 3, max_rate_deg_s=3.0)
     truth = dict(case.truth, **{n: st[n] for n in ("wx", "wy", "wz", "psi", "alpha", "phi")})
@@ -526,7 +526,6 @@ def test_gnss_campaign_refuses_a_current_noise(tmp_path, capsys):
 
 def test_app_campaign_tab_offers_the_variants_of_the_loaded_method():
     # method S case: the albedo variants; the GNSS demo case: the method-G ones
-    from workbench.campaign import GNSS_VARIANTS, SOLAR_VARIANTS
     recon = _load_app()
     app = recon.ReconApp()
     tab = app.campaign

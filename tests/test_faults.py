@@ -42,6 +42,7 @@ from workbench.campaign import (
     run_campaign,
     write_results,
 )
+from workbench.io import atomic as io_util
 from workbench.io.case import load_case
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -248,7 +249,6 @@ def test_failed_parquet_write_leaves_the_old_file(tmp_path, monkeypatch):
 
 
 def test_failed_json_write_leaves_the_old_file(tmp_path, monkeypatch):
-    from workbench.io import atomic as io_util
     out = tmp_path / "result.json"
     io_util.write_json_atomic(out, {"J": 1.0})
 
@@ -272,7 +272,6 @@ def test_failed_json_write_leaves_the_old_file(tmp_path, monkeypatch):
 def test_reader_never_sees_a_partial_file(tmp_path):
     # a writer rewrites the file with growing tables while a reader polls it:
     # every read is a complete table of one of the written sizes
-    from workbench.io import atomic as io_util
     out = tmp_path / "c.parquet"
     js = tmp_path / "r.json"
     write_results(_table(1), out, {"method": "solar"})
