@@ -34,6 +34,7 @@ _MICROSECOND = timedelta(microseconds=1)
 
 
 def source_name(path_or_buffer, source):
+    """The name messages give the input: ``source``, else the path, else the buffer's name."""
     if source:
         return str(source)
     if isinstance(path_or_buffer, (str, os.PathLike)):
@@ -287,6 +288,7 @@ def format_times(t_s, epoch, time_format):
 
 
 def check_times(t_s):
+    """``t_s`` as a float array, checked one-dimensional, finite and strictly increasing (ValueError)."""
     t_s = np.asarray(t_s, dtype=float)
     if t_s.ndim != 1:
         raise ValueError("t_s must be one-dimensional")
@@ -297,6 +299,7 @@ def check_times(t_s):
 
 
 def utc_datetime64(epoch, t_s):
+    """Times ``t_s`` (s from the aware ``epoch``) as ``numpy.datetime64[us]`` (UTC, naive)."""
     base = np.datetime64(epoch.replace(tzinfo=None), "us")
     return base + np.round(np.asarray(t_s) * 1e6).astype("timedelta64[us]")
 
