@@ -296,7 +296,7 @@ class FitSession:
             known = load_constellations(case.constellations, epoch).ids
             return read_gnss_log(io.BytesIO(data), time_column=case.time_column, epoch=case.start,
                                  known_ids=known, source=name)
-        from workbench.methods.estimation import current_limits
+        from workbench.methods import current_limits
         return read_telemetry_csv(io.BytesIO(data), case.panel_columns, time_column=case.time_column,
                                   epoch=case.start, source=name, **current_limits(case))
 
@@ -426,7 +426,7 @@ class FitSession:
     def prepare(self):
         """Build (and keep) the problem: smoothed series and the arc (the free
         tumbler: its ``(Session, ArcProblem)``)."""
-        from workbench.methods.estimation import build_problem
+        from workbench.methods import build_problem
         if self.telemetry is None:
             raise InputError("no telemetry loaded: upload a telemetry CSV", "telemetry")
         self.problem = build_problem(self.case, _with_normals(self.case, self.telemetry))
@@ -521,7 +521,7 @@ class FitSession:
         return not self.running
 
     def _run(self, case, telemetry, cancel):
-        from workbench.methods.estimation import build_problem, reconstruct
+        from workbench.methods import build_problem, reconstruct
         try:
             telemetry = _with_normals(case, telemetry)
             problem = build_problem(case, telemetry)

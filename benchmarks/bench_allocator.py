@@ -37,7 +37,7 @@ import json, sys, time
 sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
 from dataclasses import replace
 from workbench.io.case import load_case
-from workbench.methods.estimation import reconstruct
+from workbench.methods import reconstruct
 case = load_case({case!r})
 # the load test's settings (tests/test_app_browser.py FAST, 150 generations)
 case = replace(case, de=replace(case.de, population=40, max_generations=150, min_generations=0,

@@ -28,7 +28,7 @@ def main():
     from workbench.core.frames import quaternion_from_euler
     from workbench.core.sensors import panel_currents
     from workbench.io.case import load_case
-    from workbench.methods.estimation import build_problem, reconstruct
+    from workbench.methods import build_problem, reconstruct
 
     case = load_case(ROOT / "data" / "aist-like" / "case.toml")
     t0 = time.perf_counter()

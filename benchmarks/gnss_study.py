@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from workbench.core.frames import euler_from_quaternion, quaternion_about_axis, quaternion_distance, quaternion_multiply  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.io.telemetry import GnssLog  # noqa: E402
-from workbench.methods.estimation import build_gnss_problem, reconstruct_gnss  # noqa: E402
+from workbench.methods import build_gnss_problem, reconstruct_gnss  # noqa: E402
 from workbench.simulation import simulate_gnss  # noqa: E402
 
 REAL = ROOT / "data" / "gnss"

@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 from workbench.core.frames import wrap_angle  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
-from workbench.methods.estimation import reconstruct, recovery_errors  # noqa: E402
+from workbench.methods import reconstruct, recovery_errors  # noqa: E402
 from workbench.simulation import random_truth, simulate  # noqa: E402
 
 FIXED_TOL = {"rate_deg_s": 0.005, "attitude_deg": 1.0, "lambda": 0.02, "mu": 0.02}

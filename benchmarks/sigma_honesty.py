@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 from workbench.core.frames import wrap_angle  # noqa: E402
 from workbench.io.case import PARAMETERS, load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
-from workbench.methods.estimation import reconstruct  # noqa: E402
+from workbench.methods import reconstruct  # noqa: E402
 from workbench.simulation import simulate  # noqa: E402
 
 

@@ -328,7 +328,7 @@ def test_stop_ends_the_run_and_keeps_the_best_so_far(telemetry_bytes):
 
 
 def test_an_exception_in_a_run_is_shown_and_the_session_recovers(telemetry_bytes, monkeypatch):
-    import workbench.methods.estimation as est
+    import workbench.methods as est
 
     def boom(*a, **k):
         raise RuntimeError("injected failure")

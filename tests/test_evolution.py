@@ -10,8 +10,9 @@ from scipy.optimize import differential_evolution
 from test_simulate import SAMPLE
 
 from workbench.fit import evolution as ev
+from workbench.fit.search import run_de
 from workbench.io.case import load_case
-from workbench.methods.estimation import build_problem, run_de
+from workbench.methods import build_problem
 
 BOUNDS = [(-5.12, 5.12), (-5.12, 5.12)]
 

@@ -384,7 +384,7 @@ def test_simulated_log_equals_the_written_csv(tmp_path):
     # GnssSimulation.log() (used by the notebooks) must be what reading the
     # written gnss_log.csv back gives, and give the same problem
     from workbench.io.telemetry import read_gnss_log
-    from workbench.methods.estimation import build_gnss_problem
+    from workbench.methods import build_gnss_problem
     from workbench.simulation import simulate_gnss, write_simulation
     case = sample_case(["nominal"], loss=0.05, truth={"wx": 1.0, "wy": -2.0, "wz": 0.5,
                                                      "psi": 10.0, "alpha": 50.0, "phi": 120.0})
@@ -435,7 +435,7 @@ def twin_errors(result, truth):
 
 @pytest.fixture(scope="module")
 def demo_results():
-    from workbench.methods.estimation import reconstruct
+    from workbench.methods import reconstruct
     case = load_case(DEMO)
     case.de.restarts = 2
     two_step = reconstruct(case)
@@ -522,7 +522,7 @@ def test_viz3d_draws_antenna_cone_and_lines_of_sight():
     from helpers import free_port
 
     from workbench.core.frames import attitude_matrix
-    from workbench.methods.estimation import build_gnss_problem
+    from workbench.methods import build_gnss_problem
     from workbench.viz import scene as viz3d
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
@@ -563,7 +563,7 @@ def test_viz3d_draws_antenna_cone_and_lines_of_sight():
 def test_exact_twin_has_the_same_antenna_history():
     # the symmetry: 180 deg about the body antenna axis with the other rates
     # reversed; truth: the integrator itself, axis histories equal to 1e-9
-    from workbench.methods.estimation import axis_twin, build_gnss_problem
+    from workbench.methods import axis_twin, build_gnss_problem
     case = load_case(DEMO)
     pr = build_gnss_problem(case)
     x = pr.pmap.vector(case.truth)
@@ -603,7 +603,7 @@ def test_twin_recovery_errors_judge_a_fit_modulo_the_exact_twin():
     from scipy.spatial.transform import Rotation
 
     from workbench.core.frames import attitude_matrix, euler_from_quaternion
-    from workbench.methods.estimation import recovery_errors, twin_recovery_errors
+    from workbench.methods import recovery_errors, twin_recovery_errors
     truth = {"wx": 0.02, "wy": -0.01, "wz": 0.03, "psi": 0.7, "alpha": 1.1, "phi": 4.0}
     q0 = quaternion_from_euler(truth["psi"], truth["alpha"], truth["phi"])
     r = Rotation.from_quat([q0[1], q0[2], q0[3], q0[0]]) * Rotation.from_rotvec([0.0, math.pi, 0.0])

@@ -115,7 +115,7 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
 
     from workbench.io.case import case_from_dict
     from workbench.io.telemetry import read_telemetry_csv
-    from workbench.methods.estimation import reconstruct
+    from workbench.methods import reconstruct
 
     if not CHROMIUM.exists():
         pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from workbench.core.frames import attitude_matrix, quaternion_from_euler, rotate
+from workbench.fit.polish import polish
 from workbench.fit.statistics import covariance
 from workbench.io.case import load_case
 from workbench.io.telemetry import Telemetry
-from workbench.methods.estimation import build_problem, polish, reconstruct, recovery_errors, sun_line_rotations
+from workbench.methods import build_problem, reconstruct, recovery_errors, sun_line_rotations
 from workbench.simulation import simulate
 
 ROOT = Path(__file__).resolve().parents[1]

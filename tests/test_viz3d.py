@@ -24,7 +24,7 @@ from viser.transforms import SO3  # noqa: E402
 from workbench.core.constants import R_EARTH_MEAN  # noqa: E402
 from workbench.core.frames import attitude_matrix, quaternion_from_euler  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
-from workbench.methods.estimation import reconstruct  # noqa: E402
+from workbench.methods import reconstruct  # noqa: E402
 from workbench.viz import scene as viz3d  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,8 +21,8 @@ from workbench.io.case import Case, load_case  # noqa: E402,F401
 
 #: Names of the top-level API loaded on first use (the fitting API imports
 #: numba and skyfield), and their modules.
-_LAZY = {"reconstruct": "workbench.methods.estimation", "build_problem": "workbench.methods.estimation",
-         "Result": "workbench.methods.estimation", "Progress": "workbench.fit.progress",
+_LAZY = {"reconstruct": "workbench.methods", "build_problem": "workbench.methods",
+         "Result": "workbench.methods", "Progress": "workbench.fit.progress",
          "simulate": "workbench.simulation"}
 
 

@@ -300,7 +300,7 @@ def run_solar(case, state, variants, *, run, seed, noise_sigma=0.0):
     list of dict, one per variant
     """
     from workbench.io.telemetry import Telemetry
-    from workbench.methods.estimation import reconstruct
+    from workbench.methods import reconstruct
     from workbench.simulation import simulate
 
     t0 = time.perf_counter()
@@ -425,7 +425,7 @@ def _axis_noise_problem(problem, eta, sigma_rad):
     """
     import dataclasses
 
-    from workbench.methods.estimation import GnssProblem
+    from workbench.methods import GnssProblem
 
     @dataclasses.dataclass
     class KnownNoiseProblem(GnssProblem):
@@ -504,7 +504,7 @@ def run_gnss(case, state, variants, *, run, seed, noise_sigma=0.0):
     list of dict, one per variant
     """
     from workbench.io.telemetry import GnssLog
-    from workbench.methods.estimation import build_gnss_problem, reconstruct_gnss
+    from workbench.methods import build_gnss_problem, reconstruct_gnss
     from workbench.simulation import simulate_gnss
 
     t0 = time.perf_counter()

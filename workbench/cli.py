@@ -7,12 +7,23 @@ Exit status 0 on success, 2 on bad input with a one-line message on stderr
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
+from workbench import __version__
+from workbench.app.serving import WILDCARD_ADDRESSES, server_command, server_environment
+from workbench.campaign import format_comparison, run_campaign
 from workbench.core.errors import InputError
+from workbench.io.atomic import write_json_atomic
+from workbench.io.case import PARAMETERS, load_case
+from workbench.methods import method_of, method_of_result, reconstruct
+from workbench.simulation import simulate, simulate_gnss, write_simulation
+from workbench.viz.figures import campaign_report, write_report
 
 
 class _Parser(argparse.ArgumentParser):
@@ -24,7 +35,6 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser():
     p = _Parser(prog="workbench", description="Attitude reconstruction workbench.")
-    from workbench import __version__
     p.add_argument("--version", action="version", version=f"workbench {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -51,11 +61,8 @@ def build_parser():
 
 
 def cmd_simulate(args):
-    from workbench.io.case import load_case
-    from workbench.simulation import simulate, write_simulation
     case = load_case(args.case)
-    if case.method == "gnss":
-        from workbench.simulation import simulate_gnss
+    if method_of(case).letter == "G":
         sim = simulate_gnss(case, seed=args.seed, loss_of_lock=args.loss_of_lock)
         tel, truth = write_simulation(sim, args.out)
         n = sum(len(r) for r in sim.tracked) / max(len(sim.tracked), 1)
@@ -80,7 +87,6 @@ class _ProgressLine:
         self.last = 0.0
 
     def __call__(self, p):
-        import time
         if self.quiet:
             return
         now = time.monotonic()
@@ -101,9 +107,7 @@ class _ProgressLine:
 
 def format_result(result):
     """The parameter table printed by ``workbench reconstruct``."""
-    import math
-
-    from workbench.io.case import PARAMETERS
+    method = method_of_result(result)
     rows = [f"{'parameter':<10} {'value':>14} {'sigma':>12}  unit (case file)"]
     for n, p in result.case.parameters.items():
         unit, f = PARAMETERS[n].unit, PARAMETERS[n].to_si
@@ -115,7 +119,7 @@ def format_result(result):
     rows.append(f"Euler angles at t0: psi {psi:.3f} deg, alpha {alpha:.3f} deg, phi {phi:.3f} deg")
     rows.append(f"|w| at t0: {math.sqrt(sum(x * x for x in w0)):.4f} deg/s "
                 f"(wx {w0[0]:.4f}, wy {w0[1]:.4f}, wz {w0[2]:.4f})")
-    if result.case.method == "gnss":
+    if method.letter == "G":
         doc = result.to_json()
         rows.append(f"J = {result.J:.6g} ({doc['J_unit']}) over {result.n_points} "
                     f"{'epochs' if doc['gnss_objective'] == 'axis' else 'satellite-epochs'}; "
@@ -128,25 +132,20 @@ def format_result(result):
     rows.append(f"{result.generations} generations, {result.evaluations} evaluations, {result.wall_s:.1f} s")
     if len(result.minima) > 1:
         m = result.minima[1]
-        unit = "" if result.case.method == "gnss" else " A^2"
+        unit = f" {method.J_unit}" if method.J_unit else ""
         rows.append(f"runner-up minimum: J = {m.J_raw:.6g}{unit} (reduced chi-square {m.chi2:.2f}), {m.source}")
     rows.append(result.message)
     return "\n".join(rows)
 
 
 def cmd_reconstruct(args):
-    import signal
-    import threading
-
-    from workbench.io.atomic import write_json_atomic
-    from workbench.io.case import load_case
-    from workbench.methods.estimation import reconstruct
     case = load_case(args.case)
     if args.telemetry is not None:
         case.telemetry_file = args.telemetry
     if args.seed is not None:
         case.de.seed = args.seed
-    if args.report and case.frame == "inertial-sun":
+    method = method_of(case)
+    if args.report and method.attitude_frame == "inertial-sun":
         raise InputError("--report is not available for the free-tumbler model "
                          "([case].frame = \"inertial-sun\"); its result JSON (--out) holds the fit", "--report")
     cancel = threading.Event()
@@ -159,8 +158,7 @@ def cmd_reconstruct(args):
 
     old = signal.signal(signal.SIGINT, on_sigint)
     progress = _ProgressLine(args.quiet)
-    if case.method == "gnss":
-        progress.unit = ""          # J of unit vectors, or a deviance
+    progress.unit = f" {method.J_unit}" if method.J_unit else ""
     try:
         result = reconstruct(case, on_generation=progress, cancel=cancel)
     finally:
@@ -171,7 +169,6 @@ def cmd_reconstruct(args):
     print(format_result(result))
     print(f"wrote {out}")
     if args.report:
-        from workbench.viz.figures import write_report
         write_report(result, args.report)
         print(f"wrote {args.report}")
     # interrupted by Ctrl-C: the best result so far is written, the status says so
@@ -219,10 +216,6 @@ def _add_campaign_commands(sub):
 
 
 def cmd_montecarlo(args):
-    import math
-
-    from workbench.campaign import run_campaign
-    from workbench.io.case import load_case
     if args.runs < 1:
         raise InputError(f"must be >= 1, got {args.runs}", "--runs")
     if args.workers is not None and args.workers < 1:
@@ -261,8 +254,6 @@ def cmd_montecarlo(args):
 
 
 def cmd_report(args):
-    from workbench.campaign import format_comparison
-    from workbench.viz.figures import campaign_report
     rep = campaign_report(args.results, args.out)
     print(format_comparison(rep["comparison"]))
     for f in rep["files"]:
@@ -271,9 +262,6 @@ def cmd_report(args):
 
 
 def cmd_serve(args):
-    import os
-
-    from workbench.app.serving import WILDCARD_ADDRESSES, server_command, server_environment
     if not 0 < args.port < 65536:
         raise InputError(f"must be a port number 1-65535, got {args.port}", "--port")
     app = Path(__file__).resolve().parents[1] / "apps" / "recon.py"

@@ -17,11 +17,28 @@ import numpy as np
 
 from workbench.core.arc import arc_grid, prepare_arc
 from workbench.core.errors import InputError
-from workbench.core.forward import attitude_histories, model_currents, truth_values
+from workbench.core.forward import attitude_histories, check_inertia, model_currents, truth_values
 from workbench.core.frames import euler_from_quaternion
 from workbench.core.gnss import gnss_geometry
+from workbench.core.sensors import antenna_axis_orbital, visible
 from workbench.io.atomic import write_json_atomic
 from workbench.io.case import PARAMETERS
+from workbench.io.telemetry import (
+    BIRDS_PANELS,
+    BirdsTelemetry,
+    GnssLog,
+    Telemetry,
+    write_gnss_log,
+    write_telemetry_csv,
+)
+from workbench.methods import method_of
+from workbench.methods.tumbler import (
+    attitude_from_sun_angles,
+    nadir_direction,
+    panel_bases,
+    tumbler_histories,
+    water_fill,
+)
 
 
 @dataclass
@@ -44,11 +61,10 @@ class Simulation:
     def telemetry(self, source=None):
         """The noisy currents as :class:`~workbench.io.telemetry.Telemetry`.
 
-        What :func:`workbench.methods.estimation.reconstruct` takes as ``telemetry``
+        What :func:`workbench.methods.reconstruct` takes as ``telemetry``
         (the same object ``read_telemetry_csv`` returns for the written CSV,
         without the round trip through a file).
         """
-        from workbench.io.telemetry import Telemetry
         return Telemetry(t_s=np.array(self.t_s), currents=np.array(self.currents),
                          columns=list(self.columns), epoch=self.epoch,
                          source=source or f"simulated {self.case_name}")
@@ -82,7 +98,6 @@ def random_truth(rng, box=None):
     box : dict, optional
         name -> (lo, hi) in case-file units; default :data:`PUBLISHED_BOX`.
     """
-    from workbench.core.forward import check_inertia
     box = box or PUBLISHED_BOX
     while True:
         t = {n: rng.uniform(*b) * PARAMETERS[n].to_si for n, b in box.items()}
@@ -124,7 +139,7 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None):
     """
     if noise_sigma < 0 or not math.isfinite(noise_sigma):
         raise InputError(f"noise sigma must be a finite number >= 0, got {noise_sigma}", "--noise")
-    if case.method == "gnss":
+    if method_of(case).letter == "G":
         return simulate_gnss(case, seed=seed, sampling_s=sampling_s)
     values = truth_values(case)
     if case.duration_s is None:
@@ -150,11 +165,9 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None):
 
 def write_simulation(sim, out_dir):
     """Write ``telemetry.csv`` (method G: ``gnss_log.csv``) and ``truth.json`` into ``out_dir``."""
-    from workbench.io.telemetry import write_telemetry_csv
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if isinstance(sim, GnssSimulation):
-        from workbench.io.telemetry import write_gnss_log
         write_gnss_log(out / GNSS_LOG_NAME, sim.t_s, sim.tracked, sim.epoch)
         write_json_atomic(out / "truth.json", sim.truth_json())
         return out / GNSS_LOG_NAME, out / "truth.json"
@@ -202,12 +215,11 @@ class GnssSimulation:
     def log(self, source=None):
         """The tracked-satellite log as :class:`~workbench.io.telemetry.GnssLog`.
 
-        What :func:`workbench.methods.estimation.build_gnss_problem` and
-        :func:`workbench.methods.estimation.reconstruct` take as the log (the object
+        What :func:`workbench.methods.build_gnss_problem` and
+        :func:`workbench.methods.reconstruct` take as the log (the object
         ``read_gnss_log`` returns for the written ``gnss_log.csv``, without
         the round trip through a file).
         """
-        from workbench.io.telemetry import GnssLog
         return GnssLog(t_s=np.array(self.t_s, dtype=float), tracked=[list(r) for r in self.tracked],
                        epoch=self.epoch, source=source or f"simulated {self.case_name}")
 
@@ -245,7 +257,6 @@ def simulate_gnss(case, seed=None, loss_of_lock=None, sampling_s=None):
     -------
     GnssSimulation
     """
-    from workbench.core.sensors import antenna_axis_orbital, visible
     values = truth_values(case)
     if case.duration_s is None or case.start is None:
         raise InputError("give [case].start and [case].duration_s to simulate", case.source,
@@ -329,14 +340,6 @@ def simulate_birds(seed=0, truth=None, imax=BIRDS_LIKE_IMAX, offsets=BIRDS_LIKE_
     -------
     BirdsSimulation
     """
-    from workbench.io.telemetry import BIRDS_PANELS, BirdsTelemetry
-    from workbench.methods.tumbler import (
-        attitude_from_sun_angles,
-        nadir_direction,
-        panel_bases,
-        tumbler_histories,
-        water_fill,
-    )
     rng = np.random.default_rng(seed)
     tr = dict(BIRDS_LIKE_TRUTH if truth is None else truth)
     cols = list(BIRDS_PANELS)

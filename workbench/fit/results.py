@@ -1,12 +1,17 @@
-"""The result JSON's shared pieces: the parameter table and plain-JSON values."""
+"""The result of a fit and its JSON: the fields every method has, the
+parameter table and plain-JSON values."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from workbench import __version__
+from workbench.core.frames import euler_from_quaternion, quaternion_distance
 from workbench.core.parameters import PARAMETERS
+from workbench.io.case import case_to_dict
 
 
 def parameters_document(parameters, values, sigma):
@@ -37,3 +42,130 @@ def jsonable(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def insert_after(doc, key, items):
+    """A copy of the dict ``doc`` with ``items`` placed right after ``key``."""
+    out = {}
+    for k, v in doc.items():
+        out[k] = v
+        if k == key:
+            out.update(items)
+    return out
+
+
+@dataclass(kw_only=True)
+class FitResult:
+    """What every reconstruction of methods S and G returns; each method adds its own fields.
+
+    Attributes
+    ----------
+    case : workbench.io.case.Case
+        The case as fitted (dead parameters fixed).
+    names : list of str
+        The free parameters, in the order of ``x``.
+    x : ndarray (n_free,)
+    values, sigma : dict
+        Every parameter's value, and each free one's 1-sigma, SI.
+    correlation : ndarray (n_free, n_free)
+    J : float
+        The objective at the solution over its ``n_points`` data.
+    n_points : int
+    sigma_fit : float
+        Residual standard deviation, ``sqrt(J / (m - n_free))``.
+    chi2 : float
+        The noise-floor statistic (reduced chi-square or its analogue).
+    floor_reached : bool
+        ``chi2`` below :data:`~workbench.fit.statistics.FLOOR_CHI2`.
+    generations, evaluations : int
+        DE generations over all runs; model evaluations.
+    wall_s : float
+    history : list of (generation, best J)
+    minima : list of workbench.fit.search.Minimum
+        The distinct minima found, best first.
+    t, q, omega_B : ndarray
+        The fitted motion on the model grid: times (s), quaternions (n, 4),
+        body rates (n, 3) rad/s.
+    cancelled : bool
+    message : str
+        One line: the verdict and any ambiguity to know about.
+    problem : object
+        The problem fitted.
+    """
+
+    case: object
+    names: list
+    x: np.ndarray
+    values: dict
+    sigma: dict
+    correlation: np.ndarray
+    J: float
+    n_points: int
+    sigma_fit: float
+    chi2: float
+    floor_reached: bool
+    generations: int
+    evaluations: int
+    wall_s: float
+    history: list
+    minima: list
+    t: np.ndarray
+    q: np.ndarray
+    omega_B: np.ndarray
+    cancelled: bool = False
+    message: str = ""
+    problem: object = None
+
+    @property
+    def q0(self):
+        return self.q[0]
+
+    @property
+    def euler(self):
+        return tuple(float(a) for a in euler_from_quaternion(self.q[0]))
+
+    def _document(self):
+        """The result JSON fields every method has, in the order of ``docs/formats.md``
+        (plain Python values; :func:`jsonable` is applied by ``to_json``)."""
+        psi, alpha, phi = self.euler
+        w0 = self.omega_B[0]
+        return {
+            "parameters": parameters_document(self.case.parameters, self.values, self.sigma),
+            "euler_deg": {"psi": math.degrees(psi), "alpha": math.degrees(alpha),
+                          "phi": math.degrees(phi)},
+            "q0": [float(v) for v in self.q[0]],
+            "omega0_deg_s": [math.degrees(float(v)) for v in w0],
+            "omega_norm_deg_s": math.degrees(float(np.linalg.norm(w0))),
+            "J": self.J, "n_points": self.n_points, "sigma_fit": self.sigma_fit,
+            "generations": self.generations, "evaluations": self.evaluations,
+            "wall_s": self.wall_s,
+            "history": [[int(g), float(j)] for g, j in self.history],
+            "chi2_reduced": self.chi2, "noise_floor_reached": self.floor_reached,
+            "message": self.message, "cancelled": self.cancelled,
+            "free": list(self.names),
+            "correlation": [[float(c) for c in row] for row in self.correlation],
+            "minima": [{"J": m.J_raw, "chi2_reduced": m.chi2, "source": m.source,
+                        "angle_from_best_deg": math.degrees(float(quaternion_distance(self.q[0], m.q0))),
+                        "values": {n: float(v) for n, v in zip(self.names, m.x, strict=True)}}
+                       for m in self.minima[1:]],
+            "attitude_history": {"t_s": self.t.tolist(), "q": self.q.tolist(),
+                                 "omega_rad_s": self.omega_B.tolist()},
+            "workbench_version": __version__,
+            "seed": self.case.de.seed,
+            "case": case_to_dict(self.case),
+        }
+
+    def to_json(self):
+        """The result JSON document of ``docs/formats.md`` (plus diagnostics)."""
+        return jsonable(self._document())
+
+    def history_frame(self):
+        """Attitude history as a table (time, quaternion, Euler angles, rates)."""
+        import pandas as pd  # optional heavy dependency, only for tables
+        psi, alpha, phi = euler_from_quaternion(self.q)
+        return pd.DataFrame({
+            "t_s": self.t, "q0": self.q[:, 0], "q1": self.q[:, 1], "q2": self.q[:, 2],
+            "q3": self.q[:, 3], "psi_deg": np.degrees(psi), "alpha_deg": np.degrees(alpha),
+            "phi_deg": np.degrees(phi), "wx_deg_s": np.degrees(self.omega_B[:, 0]),
+            "wy_deg_s": np.degrees(self.omega_B[:, 1]), "wz_deg_s": np.degrees(self.omega_B[:, 2]),
+        })

@@ -1,28 +1,46 @@
-"""The reconstruction methods: solar-panel currents (method S), GNSS
-visibility (method G) and the free tumbler for real BIRDS telemetry, with
+"""The reconstruction methods: solar-panel currents (method S,
+:mod:`~workbench.methods.solar`), GNSS visibility (method G,
+:mod:`~workbench.methods.gnss`) and the free tumbler for real BIRDS
+telemetry (:mod:`~workbench.methods.tumbler`), with
 :mod:`~workbench.methods.registry` saying which method a case uses.
 
 The layers above (simulation, campaign, viz, app, cli) import these names
-from here, not from the modules that define them.
+from here, not from the modules that define them. :func:`reconstruct` and
+:func:`build_problem` dispatch to the case's method.
 """
 
-from workbench.methods.estimation import (
+from workbench.methods.gnss import (
     GnssProblem,
     GnssResult,
+    axis_twin,
+    build_gnss_problem,
+    reconstruct_gnss,
+    twin_recovery_errors,
+)
+from workbench.methods.registry import (
+    REGISTERED,
+    Method,
+    build_problem,
+    method_named,
+    method_of,
+    method_of_result,
+    reconstruct,
+)
+from workbench.methods.solar import (
     Problem,
     Result,
-    build_gnss_problem,
-    build_problem,
+    SolarResult,
     current_limits,
-    reconstruct,
-    reconstruct_gnss,
+    reconstruct_solar,
+    recovery_errors,
+    sun_line_rotations,
 )
-from workbench.methods.registry import REGISTERED, Method, method_named, method_of, method_of_result
 from workbench.methods.tumbler import TumblerResult, model_parameters, reconstruct_tumbler, settings_from_case
 
 __all__ = [
-    "REGISTERED", "GnssProblem", "GnssResult", "Method", "Problem", "Result", "TumblerResult",
-    "build_gnss_problem", "build_problem", "current_limits", "method_named", "method_of",
-    "method_of_result", "model_parameters", "reconstruct", "reconstruct_gnss", "reconstruct_tumbler",
-    "settings_from_case",
+    "REGISTERED", "GnssProblem", "GnssResult", "Method", "Problem", "Result", "SolarResult", "TumblerResult",
+    "axis_twin", "build_gnss_problem", "build_problem", "current_limits", "method_named", "method_of",
+    "method_of_result", "model_parameters", "reconstruct", "reconstruct_gnss", "reconstruct_solar",
+    "reconstruct_tumbler", "recovery_errors", "settings_from_case", "sun_line_rotations",
+    "twin_recovery_errors",
 ]

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from workbench.core.errors import InputError
-from workbench.methods import estimation, tumbler
+from workbench.methods import gnss, solar, tumbler
 
 
 @dataclass(frozen=True)
@@ -56,20 +56,29 @@ class Method:
     J_unit: str
 
 
+def _reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None, problem=None):
+    """:func:`workbench.methods.tumbler.reconstruct_tumbler` with the common signature:
+    the free tumbler builds its own problem and refuses one given."""
+    if problem is not None:
+        raise ValueError("reconstruct: the free-tumbler model builds its own problem; "
+                         "pass problem=None")
+    return tumbler.reconstruct_tumbler(case, telemetry, on_generation=on_generation, cancel=cancel)
+
+
 SOLAR = Method(
     name="solar", letter="S", label="solar-panel currents", data="panel currents",
-    build_problem=estimation.build_problem, reconstruct=estimation.reconstruct,
-    result_type=estimation.Result, attitude_frame="orbital", J_unit="A^2")
+    build_problem=solar.build_problem, reconstruct=solar.reconstruct_solar,
+    result_type=solar.SolarResult, attitude_frame="orbital", J_unit="A^2")
 
 GNSS = Method(
     name="gnss", letter="G", label="GNSS visibility", data="tracked GNSS satellites",
-    build_problem=estimation.build_gnss_problem, reconstruct=estimation.reconstruct_gnss,
-    result_type=estimation.GnssResult, attitude_frame="orbital", J_unit="")
+    build_problem=gnss.build_gnss_problem, reconstruct=gnss.reconstruct_gnss,
+    result_type=gnss.GnssResult, attitude_frame="orbital", J_unit="")
 
 TUMBLER = Method(
     name="tumbler", letter="T", label="free tumbler (Sun fixed in inertial space)",
     data="panel currents with relative times (BIRDS export)",
-    build_problem=tumbler.build_tumbler_problem, reconstruct=tumbler.reconstruct_tumbler,
+    build_problem=tumbler.build_tumbler_problem, reconstruct=_reconstruct_tumbler,
     result_type=tumbler.TumblerResult, attitude_frame="inertial-sun", J_unit="A^2")
 
 #: The registered methods, by name. A new method is added here.
@@ -88,9 +97,10 @@ def method_of(case) -> Method:
     """The method that reconstructs ``case``.
 
     The free-tumbler model is chosen by ``[case].frame = "inertial-sun"``
-    (its data are method-S currents); otherwise ``[case].method`` names it.
+    (its data are method-S currents, so only with ``method = "solar"``; method
+    G refuses that frame itself); otherwise ``[case].method`` names it.
     """
-    if case.frame == TUMBLER.attitude_frame:
+    if case.frame == TUMBLER.attitude_frame and case.method == SOLAR.name:
         return TUMBLER
     if case.method not in REGISTERED:
         raise InputError(f"method {case.method!r} is not available; registered: {', '.join(REGISTERED)}",
@@ -104,3 +114,37 @@ def method_of_result(result) -> Method:
         if isinstance(result, m.result_type):
             return m
     raise TypeError(f"{type(result).__name__} is not the result of a registered method")
+
+
+def build_problem(case, telemetry=None, **options):
+    """Read and preprocess the data of ``case`` for its method (:func:`method_of`).
+
+    ``options`` go to the method's ``build_problem`` (method S:
+    ``albedo_model``).
+    """
+    return method_of(case).build_problem(case, telemetry, **options)
+
+
+def reconstruct(case, telemetry=None, on_generation=None, cancel=None, problem=None):
+    """Reconstruct the attitude motion of ``case`` with its method (:func:`method_of`).
+
+    Parameters
+    ----------
+    case : workbench.io.case.Case
+    telemetry : optional
+        Already-read data (telemetry or GNSS log) instead of ``case.telemetry_file``.
+    on_generation : callable, optional
+        Receives a :class:`workbench.fit.progress.Progress` per generation
+        (and per polish or continuation stage).
+    cancel : threading.Event, optional
+        Set it to stop; the best solution so far is returned (``cancelled``).
+    problem : optional
+        A prepared problem of :func:`build_problem` (skips reading and
+        preprocessing); the free tumbler builds its own and refuses one.
+
+    Returns
+    -------
+    The method's ``result_type``.
+    """
+    return method_of(case).reconstruct(case, telemetry, on_generation=on_generation, cancel=cancel,
+                                       problem=problem)

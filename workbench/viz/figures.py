@@ -155,7 +155,7 @@ def _gnss_quality_html(result, status):
     return (f"<p>J = {result.J:.5g} ({html.escape(doc['J_unit'])}); axis residual "
             f"{doc['axis_residual_rms_deg']:.2f} deg RMS against the {html.escape(doc['axis_estimator'])} "
             f"estimates (their expected error on this geometry: "
-            f"{math.degrees(float(result.noise_sigma[0])):.2f} deg); "
+            f"{math.degrees(float(result.axis_noise_rad)):.2f} deg); "
             f"{100 * doc['misclassified_fraction']:.2f} % of satellite-epochs misclassified; "
             f"estimator error level {status}.</p>")
 

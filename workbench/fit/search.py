@@ -1,0 +1,285 @@
+"""The search of methods S and G: DE runs with restarts, the scan of the
+directions the data cannot fix, the distinct minima, and the final polish
+with the Jacobian and covariance of the estimate.
+
+What this adds to the published method S (``docs/design.md``, sections 1,
+5 and 9), because the published settings do not find the global minimum
+reliably:
+
+* a population-spread criterion and a minimum budget on top of the
+  published stop rule (the best J of rand/1 can stall for dozens of
+  generations far from the optimum);
+* after each DE run, the rotations of the best solution about an axis the
+  data fix poorly (the Sun line at t0 for method S, the antenna axis for
+  method G; ``docs/design.md``, section 8), each polished locally;
+* a noise-floor test (:data:`~workbench.fit.statistics.FLOOR_CHI2`) and
+  restarts from new random populations until the floor is reached or the
+  budget is spent; the distinct minima found are reported;
+* a final least-squares polish with the covariance from its Jacobian,
+  scaled by the residual.
+
+A fit problem here is any object with ``case`` (its ``de`` settings),
+``pmap``, ``objective``, ``raw_residuals``, ``grid_residuals``, ``fit_on``
+and the ``evaluations`` counter.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.core.errors import InputError
+from workbench.core.frames import quaternion_distance
+from workbench.fit.attitude import wrap_free
+from workbench.fit.de import DESolver
+from workbench.fit.polish import polish, steps
+from workbench.fit.progress import Progress
+from workbench.fit.statistics import FLOOR_CHI2, central_jacobian, covariance
+from workbench.fit.stop import StopRule
+
+#: Angles tried about the poorly fixed axis at t0 (``docs/design.md``, section 8).
+ROTATION_STEP_DEG = 30.0
+
+#: Minima closer than this at t0 are the same minimum.
+DISTINCT_DEG = 5.0
+
+
+@dataclass
+class Minimum:
+    """A local minimum found (after polish)."""
+
+    x: np.ndarray
+    J: float
+    J_raw: float
+    chi2: float
+    q0: np.ndarray
+    source: str
+
+
+def stop_rule(de, strategy):
+    """The stop rule of methods S and G from the case's ``[de]`` settings.
+
+    After at least ``min_generations`` generations, when the best J
+    improved by less than ``tol`` over the last ``patience`` generations
+    AND the population has collapsed (standard deviation of its J below
+    1 % of its mean, scipy's own criterion); the published rule
+    (``strategy="published"``) without the collapse test and the minimum.
+    """
+    published = strategy == "published"
+    return StopRule(patience=de.patience, tol=de.tol, collapse=not published,
+                    min_generations=0 if published else de.min_generations)
+
+
+def run_de(problem, seed, settings=None, strategy=None, on_generation=None, cancel=None,
+           restart=0, t_start=None, history_offset=0, init=None, ev0=None):
+    """One differential-evolution run on the problem's objective.
+
+    Parameters
+    ----------
+    problem : Problem or GnssProblem
+    seed : int
+    settings : workbench.io.case.DESettings, optional
+        Default ``problem.case.de``.
+    strategy : {"published", "robust"}, optional
+        ``"published"``: rand/1/bin with the case's F (``docs/design.md``, section 1);
+        ``"robust"``: current-to-best/1/bin with F dithered in [0.5, 1)
+        (the case's F is then not used). Default from the settings.
+    on_generation : callable, optional
+        Called with a :class:`Progress` after each generation.
+    cancel : threading.Event, optional
+        Set it to stop the run; the best so far is returned.
+    init : ndarray (N, n_free), optional
+        Initial population (default: a Latin hypercube in the bounds).
+
+    Returns
+    -------
+    workbench.fit.de.DERun
+
+    Notes
+    -----
+    The stop rule is :func:`stop_rule`; or ``max_generations``.
+    """
+    de = settings or problem.case.de
+    strategy = strategy or ("published" if de.strategy == "published" else "robust")
+    pmap = problem.pmap
+    solver = DESolver(objective=problem.objective, lower=pmap.lower, upper=pmap.upper,
+                      stop=stop_rule(de, strategy), seed=seed, strategy=strategy, F=de.F,
+                      crossover=de.crossover, population=de.population,
+                      max_generations=de.max_generations, init=init, on_generation=on_generation,
+                      cancel=cancel, restart=restart, history_offset=history_offset, t_start=t_start,
+                      evaluations=lambda: problem.evaluations, describe=pmap.values)
+    return solver.solve(ev0=ev0)
+
+
+def fit_setup(problem, cancel):
+    """(case, de, pmap, cancel, ev0) of a prepared problem; refuses a problem
+    with nothing to estimate."""
+    case, pmap = problem.case, problem.pmap
+    if pmap.n_free == 0:
+        raise InputError("every parameter is fixed: nothing to estimate", case.source, "key [parameters]")
+    return case, case.de, pmap, cancel or threading.Event(), problem.evaluations
+
+
+def _distinct(minima, q0, tol_deg=DISTINCT_DEG):
+    return all(math.degrees(float(quaternion_distance(q0, m.q0))) > tol_deg for m in minima)
+
+
+def _merge(minima, found):
+    """Add the minima ``found`` to ``minima``: a new one where distinct, else the better of the two."""
+    for m in sorted(found, key=lambda m: m.J):
+        if _distinct(minima, m.q0):
+            minima.append(m)
+        else:
+            j = next(i for i, o in enumerate(minima)
+                     if math.degrees(float(quaternion_distance(o.q0, m.q0))) <= DISTINCT_DEG)
+            if m.J < minima[j].J:
+                minima[j] = m
+    minima.sort(key=lambda m: m.J)
+
+
+@dataclass
+class Search:
+    """What :func:`search_minima` found.
+
+    ``minima`` best first; ``history`` the ``(generation, J)`` pairs over all
+    restarts; ``message`` is "" unless cancelled; ``report(stage, x, J)``
+    sends a :class:`Progress` with the totals so far.
+    """
+
+    minima: list
+    history: list
+    generations: int
+    message: str
+    report: object
+
+
+def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name,
+                  scan_stage):
+    """The restart loop common to methods S and G.
+
+    Each DE run's best is turned about ``axis_name`` by ``rotations(x)``
+    (the directions the data cannot fix; robust strategy only) and each
+    candidate polished; distinct minima (> 5 deg apart at t0) are kept.
+    Restarts stop once the best reaches the noise floor (:data:`FLOOR_CHI2`).
+
+    Parameters
+    ----------
+    minimum : callable
+        ``minimum(problem, x, source)`` -> :class:`Minimum`.
+    rotations : callable
+        ``rotations(x)`` -> candidates (n, n_free), the first ``x``.
+
+    Returns
+    -------
+    Search
+    """
+    de, pmap = problem.case.de, problem.pmap
+    published = de.strategy == "published"
+    minima, history, message = [], [], ""
+    state = {"restart": 0, "generations": 0}
+
+    def report(stage, x, J):
+        if on_generation is not None:
+            el = time.perf_counter() - t_start
+            on_generation(Progress(restart=state["restart"], generation=state["generations"], best_J=J,
+                                   best=pmap.values(x), evaluations=problem.evaluations - ev0,
+                                   elapsed_s=el, stage=stage,
+                                   evals_per_s=(problem.evaluations - ev0) / max(el, 1e-9)))
+
+    for k in range(1 if published else de.restarts):
+        state["restart"] = k
+        run = run_de(problem, de.seed + k, strategy="published" if published else "robust",
+                     on_generation=on_generation, cancel=cancel, restart=k, t_start=t_start,
+                     history_offset=state["generations"], ev0=ev0)
+        state["generations"] += run.generations
+        history.extend(run.history)
+        if cancel.is_set():
+            minima.append(minimum(problem, wrap_free(pmap, run.x), f"de seed {de.seed + k} (cancelled)"))
+            message = "cancelled: the best solution so far is reported"
+            break
+        cands = np.atleast_2d(run.x) if published else rotations(run.x)
+        found = []
+        for i, c in enumerate(cands):
+            if cancel.is_set():
+                break
+            xs = polish(problem, c)[0] if de.polish or not published else wrap_free(pmap, c)
+            label = f"de seed {de.seed + k}" + (
+                f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
+            found.append(minimum(problem, xs, label))
+        if not found:       # cancelled before the first polish
+            found.append(minimum(problem, wrap_free(pmap, run.x), f"de seed {de.seed + k}"))
+        _merge(minima, found)
+        report(scan_stage, minima[0].x, minima[0].J)
+        if minima[0].chi2 < FLOOR_CHI2:
+            break
+    return Search(minima=minima, history=history, generations=state["generations"], message=message,
+                  report=report)
+
+
+@dataclass
+class Estimate:
+    """The final estimate: the polished best, its residuals, Jacobian and covariance.
+
+    ``sigma`` is the 1-sigma of each free parameter by name; ``final`` the
+    polished best as a :class:`Minimum` (also ``search.minima[0]``).
+    """
+
+    x: np.ndarray
+    jac: np.ndarray
+    res: np.ndarray
+    final: Minimum
+    cov: np.ndarray
+    correlation: np.ndarray
+    sigma: dict
+    search: Search
+
+
+def final_estimate(problem, search, cancel, minimum, stage, on="fit", label=", polished",
+                   scale_by_residual=True):
+    """Polish the best minimum, then the Jacobian and the covariance at it.
+
+    Parameters
+    ----------
+    problem : fit problem
+    search : Search
+    cancel : threading.Event
+    minimum : callable
+        As for :func:`search_minima`.
+    stage : str
+        The progress stage of the polish.
+    on : {"fit", "raw"}
+        What the polish fits (:func:`workbench.fit.polish.polish`).
+    label : str
+        Appended to the best minimum's source when polished.
+    scale_by_residual : bool
+        False for a likelihood (no residual variance to scale by): the
+        covariance is then ``(J^T J)^-1`` of the deviance residuals.
+
+    Returns
+    -------
+    Estimate
+    """
+    de, pmap = problem.case.de, problem.pmap
+    best = search.minima[0]
+    x = best.x
+    if de.polish and not cancel.is_set():
+        search.report(stage, x, best.J)
+        x, jac, res = polish(problem, x, on=on, max_nfev=40)
+    else:
+        res = problem.raw_residuals(x[None, :])[0]
+        jac = central_jacobian(problem.raw_residuals, x, steps(pmap))
+    final = minimum(problem, x, best.source + (label if de.polish else ""))
+    search.minima[0] = final
+    cov, corr = covariance(jac, res, pmap.n_free)
+    if not scale_by_residual:
+        # a likelihood, not a least-squares fit: the Gauss-Newton information
+        # J^T J of the deviance residuals is used unscaled (an approximation
+        # of the Fisher information; no residual variance to scale by)
+        cov = cov / max(float(res @ res) / max(len(res) - pmap.n_free, 1), 1e-300)
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return Estimate(x=x, jac=jac, res=res, final=final, cov=cov, correlation=corr,
+                    sigma={n: float(s) for n, s in zip(pmap.free, sig, strict=True)}, search=search)

@@ -1,0 +1,497 @@
+"""Method S: the attitude motion from solar-panel currents.
+
+The published method (``docs/design.md``, sections 1 and 5): minimise
+
+    J(b) = sum_k sum_i (I_ki - I^_ki(b))^2
+
+over the smoothed, resampled currents with differential evolution
+(rand/1/bin, N = 140, F = 0.5, CR = 0.9), which needs only bounds; or, with
+the robust strategy, over the raw samples with restarts, the scan about the
+Sun line and a noise-floor test (:mod:`workbench.fit.search`). A final
+least-squares polish on the raw samples (the maximum-likelihood estimate
+for white noise) gives the covariance from its Jacobian, scaled by the
+residual.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workbench.core.arc import arc_grid, prepare_arc
+from workbench.core.environment import check_arc_epoch
+from workbench.core.errors import InputError
+from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia, model_currents
+from workbench.core.frames import euler_from_quaternion, quaternion_distance, wrap_angle
+from workbench.core.sensors import panel_currents_batch
+from workbench.fit.attitude import initial_quaternion, rotations_about
+from workbench.fit.results import FitResult, insert_after, jsonable
+from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
+from workbench.fit.statistics import FLOOR_CHI2
+from workbench.io.case import Parameter
+from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
+
+#: Angles tried about the Sun line at t0 (``docs/design.md``, section 8).
+SUN_LINE_STEP_DEG = ROTATION_STEP_DEG
+
+
+# --------------------------------------------------------------------------
+# the problem
+
+
+@dataclass
+class Problem:
+    """Everything a fit needs, computed once: data, arc and parameter map.
+
+    Attributes
+    ----------
+    case : workbench.io.case.Case
+    pmap : workbench.core.forward.ParameterMap
+    arc : workbench.core.arc.Arc
+        The model grid (DE objective) and its environment.
+    y : ndarray (n, k)
+        Smoothed, resampled currents on the model grid, NaN where missing.
+    w : ndarray (n, k)
+        1 where ``y`` is measured, else 0.
+    samples : workbench.core.arc.Arc
+        The geometry at the raw sample times (for the polish and statistics).
+    y_raw : ndarray (m, k)
+        Raw currents at the sample times, NaN where missing.
+    noise_sigma : ndarray (k,)
+        Noise of each channel estimated from the data, A.
+    telemetry : object
+        The telemetry as read (for display).
+    resampled : object
+        The smoothing result (for display).
+    """
+
+    case: object
+    pmap: ParameterMap
+    arc: object
+    y: np.ndarray
+    w: np.ndarray
+    samples: object
+    y_raw: np.ndarray
+    noise_sigma: np.ndarray
+    noise_source: str = "case"
+    fit_on: str = "smoothed"
+    telemetry: object = None
+    resampled: object = None
+    #: forward-model evaluations (candidates integrated) so far
+    evaluations: int = 0
+
+    @property
+    def n_points(self):
+        return int(self.w.sum())
+
+    @property
+    def n_raw(self):
+        return int(np.isfinite(self.y_raw).sum())
+
+    def __post_init__(self):
+        # sample times that fall on the model grid need no interpolation
+        h = self.arc.t[1] - self.arc.t[0]
+        k = np.rint((self.samples.t - self.arc.t[0]) / h).astype(int)
+        on = np.all(np.abs(self.samples.t - self.arc.t[0] - k * h) < 1e-6) and \
+            np.all((k >= 0) & (k < len(self.arc.t)))
+        self._on_grid = k if on else None
+
+    def objective(self, X):
+        """J of a population ``X`` (S, n_free), A^2, on the fitted series.
+
+        The smoothed grid (``docs/design.md``, section 5, the published
+        method) or, when ``fit_on == "raw"``, the raw samples.
+        """
+        X = np.atleast_2d(X)
+        P = self.pmap.full(X)
+        if self.fit_on == "raw":
+            r = np.nan_to_num(self.raw_currents(X) - self.y_raw)
+        else:
+            cur = self.grid_currents(X)
+            r = np.where(self.w > 0, cur - np.nan_to_num(self.y), 0.0)
+        J = np.einsum("snk,snk->s", r, r)
+        # unphysical inertia (possible when lambda and mu are both free)
+        J[~check_inertia(P["lambda"], P["mu"])] = np.inf
+        return J
+
+    def histories(self, X):
+        """Attitude and rate histories (S, n, 4), (S, n, 3) on the model grid."""
+        return attitude_histories(self.arc, self.case, self.pmap.full(np.atleast_2d(X)))
+
+    def grid_currents(self, X):
+        """Model currents (S, n, k) on the model grid."""
+        X = np.atleast_2d(X)
+        self.evaluations += len(X)
+        return model_currents(self.arc, self.case, self.pmap.full(X))
+
+    def raw_currents(self, X):
+        """Model currents (S, m, k) at the raw sample times."""
+        P = self.pmap.full(np.atleast_2d(X))
+        self.evaluations += len(P["wx"])
+        q, w = attitude_histories(self.arc, self.case, P)
+        if self._on_grid is not None:
+            qs = q[:, self._on_grid]
+        else:
+            qs = attitude_at(self.arc, q, w, self.samples.t)
+        s = self.samples
+        return panel_currents_batch(qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a,
+                                    P["A"], s.albedo_model, s.albedo_terms)
+
+    def raw_residuals(self, X):
+        """Residuals (S, m_valid) model - measured at the valid raw samples."""
+        valid = np.isfinite(self.y_raw)
+        return (self.raw_currents(X) - np.nan_to_num(self.y_raw))[:, valid]
+
+    def grid_residuals(self, X):
+        """Residuals (S, n_valid) on the smoothed grid."""
+        valid = self.w > 0
+        return (self.grid_currents(X) - np.nan_to_num(self.y))[:, valid]
+
+    def effective_noise(self, residuals=None):
+        """Noise sigma per channel, filling unknown channels from residuals (m, k)."""
+        sig = self.noise_sigma
+        if np.any(~np.isfinite(sig)):
+            if residuals is None:
+                raise ValueError("residuals are needed for channels without a noise estimate")
+            sig = np.where(np.isfinite(sig), sig, residual_noise_sigma(self.samples.t, residuals))
+        return sig
+
+    def chi2(self, residuals):
+        """Reduced chi-square ``sum (r / sigma_k)^2 / (m - n_free)`` of raw residuals.
+
+        ``residuals`` (m, k), NaN where missing. Channels with no noise
+        estimate take the successive-difference estimate of these residuals
+        (:func:`residual_noise_sigma`).
+        """
+        sig = self.effective_noise(residuals)
+        dof = max(self.n_raw - self.pmap.n_free, 1)
+        return float(np.nansum((residuals / sig[None, :]) ** 2) / dof)
+
+
+def _read_case_telemetry(case):
+    """The telemetry CSV the case names, with the plausible current range checked."""
+    if case.telemetry_file is None:
+        raise InputError("no telemetry: give [telemetry].file or --telemetry", case.source,
+                         "key [telemetry].file")
+    if not Path(case.telemetry_file).is_file():
+        raise InputError(f"the telemetry file {case.telemetry_file} does not exist", case.source,
+                         "key [telemetry].file")
+    return read_telemetry_csv(case.telemetry_file, case.panel_columns, time_column=case.time_column,
+                              epoch=case.start, source=str(case.telemetry_file), **current_limits(case))
+
+
+def build_problem(case, telemetry=None, albedo_model=None):
+    """Read and preprocess the telemetry and prepare the arc (method S).
+
+    Parameters
+    ----------
+    case : workbench.io.case.Case
+    telemetry : workbench.io.telemetry.Telemetry, optional
+        Already-read telemetry; by default ``case.telemetry_file`` is read.
+    albedo_model : str, optional
+        Override the case's albedo model.
+
+    Returns
+    -------
+    Problem
+    """
+    if case.telemetry_format == "birds":
+        raise InputError("BIRDS telemetry has relative times only and no orbit: use "
+                         "[case].frame = \"inertial-sun\" (the free-tumbler model)", case.source,
+                         "key [case].frame")
+    case = fix_dead_parameters(case, albedo_model or case.albedo)
+    _check_inertia_box(case)
+    if telemetry is None:
+        telemetry = _read_case_telemetry(case)
+    epoch = case.start or telemetry.epoch
+    if case.start is None:      # else checked with the case
+        try:
+            check_arc_epoch(epoch, case.duration_s or float(telemetry.t_s[-1]),
+                            igrf="magnetic" in case.torques and case.magnetic_field == "igrf")
+        except InputError as e:
+            raise InputError(e.message, telemetry.source, "column " + case.time_column) from None
+    # sample times relative to the arc start
+    t_raw = np.asarray(telemetry.t_s, dtype=float) + (telemetry.epoch - epoch).total_seconds()
+    y_raw = np.asarray(telemetry.currents, dtype=float)
+    if case.window_s is not None:
+        t_first = t_raw[0]
+        keep = (t_raw >= t_first + case.window_s[0]) & (t_raw <= t_first + case.window_s[1])
+        t_raw, y_raw = t_raw[keep], y_raw[keep]
+    duration = case.duration_s if case.duration_s is not None else float(t_raw[-1])
+    keep = (t_raw >= -1e-9) & (t_raw <= duration + 1e-9)
+    n_free = ParameterMap(case.parameters).n_free
+    if keep.sum() < 4:
+        # either file may be wrong: name both
+        raise InputError(f"only {int(keep.sum())} telemetry samples fall inside the arc (0 .. "
+                         f"{duration:.0f} s from {epoch.isoformat()}, set by [case].start and "
+                         f"duration_s of {case.source}): too few for {n_free} free parameters; "
+                         "lengthen the arc or fix parameters", telemetry.source)
+    t_raw, y_raw = t_raw[keep], y_raw[keep]
+    t = arc_grid(duration, case.step_s)
+    # no sample beyond the last grid point (the model is not extrapolated)
+    keep = t_raw <= t[-1] + 1e-9
+    t_raw, y_raw = t_raw[keep], y_raw[keep]
+    arc = prepare_arc(case, epoch=epoch, t=t, albedo_model=albedo_model)
+    samples = prepare_arc(case, epoch=epoch, t=t_raw, albedo_model=albedo_model)
+    # the currents jump at shadow entry and exit (attitude-independent times)
+    rs = smooth_and_resample(t_raw, y_raw, grid_step_s=case.step_s, max_gap_s=case.max_gap_s,
+                             noise_sigma=case.noise_sigma_a, t_start=0.0, t_end=float(t[-1]),
+                             break_times=shadow_transitions(arc))
+    y = np.where(rs.mask, rs.values, np.nan)
+    w = rs.mask.astype(float)
+    pmap = ParameterMap(case.parameters)
+    if w.sum() <= pmap.n_free:
+        raise InputError(f"{int(w.sum())} resampled points cannot determine {pmap.n_free} "
+                         "free parameters: lengthen the arc or fix parameters", telemetry.source)
+    if np.isfinite(y_raw).sum() <= pmap.n_free:
+        raise InputError(f"{int(np.isfinite(y_raw).sum())} samples cannot determine {pmap.n_free} "
+                         "free parameters", telemetry.source)
+    if case.noise_sigma_a is not None:
+        noise, noise_source = np.asarray(case.noise_sigma_a, dtype=float), "case"
+    else:
+        # the spline's estimate where the samples resolve the signal; elsewhere
+        # (coarse sampling of a fast tumbler) it is only an upper bound, and the
+        # fit's own residuals give the floor (see residual_noise_sigma)
+        noise = np.where(rs.resolved, np.asarray(rs.noise_sigma, dtype=float), np.nan)
+        noise_source = "smoothing spline" if np.all(rs.resolved) else "smoothing spline + residuals"
+    # What DE fits: "auto" is the smoothed grid for the published strategy
+    # (``docs/design.md``, section 5) and the raw samples for the robust one.
+    # Measured on data/aist-like: the same solution in 415 instead of 758 generations
+    # (5.5 s vs 15.7 s); on 10 random truths with |w| up to 2.4 deg/s
+    # (60 s sampling, up to 140 deg of rotation between samples) 10 of 10
+    # reached the noise floor on the raw samples, 0 of 4 on the smoothed
+    # grid, where the spline smooths the aliased signal away as if it were noise.
+    fit_on = case.de.objective
+    if fit_on == "auto":
+        fit_on = "smoothed" if case.de.strategy == "published" else "raw"
+    return Problem(case=case, pmap=pmap, arc=arc, y=y, w=w, samples=samples, y_raw=y_raw,
+                   noise_sigma=noise, noise_source=noise_source, fit_on=fit_on,
+                   telemetry=telemetry, resampled=rs)
+
+
+def current_limits(case):
+    """Plausible current range of a case's panels, as ``read_telemetry_csv`` keywords.
+
+    Negative currents beyond the noise are errors (``docs/formats.md``,
+    telemetry CSV); direct sunlight gives at most ``imax_a`` and albedo less than that again, so a
+    current above twice ``imax_a`` is a unit or transmission error.
+    """
+    neg = 0.05 if case.noise_sigma_a is None else max(0.05, 5.0 * float(np.max(case.noise_sigma_a)))
+    return {"negative_tolerance_a": neg, "max_current_a": 2.0 * np.asarray(case.imax_a) + neg}
+
+
+def _check_inertia_box(case):
+    """Refuse a lambda-mu box that holds no physical rigid body (before any work)."""
+    lam, mu = case.parameters["lambda"], case.parameters["mu"]
+    grid = [np.array([p.value]) if p.fixed else np.linspace(*p.bounds, 201) for p in (lam, mu)]
+    L, M = np.meshgrid(*grid)
+    if not np.any(check_inertia(L, M)):
+        raise InputError("no lambda, mu in these bounds or values gives a physical body (positive "
+                         "moments obeying the triangle inequality, docs/design.md, section 3)", case.source,
+                         "keys [parameters].lambda and [parameters].mu")
+
+
+def fix_dead_parameters(case, albedo_model):
+    """Fix parameters the model does not use (A without albedo, p without the
+    magnetic torque, k_a without drag) at 0: the data cannot determine them."""
+    dead = {"A": albedo_model == "none", "p": "magnetic" not in case.torques,
+            "k_a": "aero" not in case.torques}
+    if not any(dead[n] and not case.parameters[n].fixed for n in dead):
+        return case
+    case = case.replace()
+    for n, off in dead.items():
+        if off and not case.parameters[n].fixed:
+            case.parameters[n] = Parameter(n, value=0.0)
+    return case
+
+
+def shadow_transitions(arc):
+    """Times (s) where the illuminated fraction crosses 0.5 on the arc grid."""
+    lit = arc.illum > 0.5
+    i = np.flatnonzero(lit[1:] != lit[:-1])
+    f0, f1 = arc.illum[i], arc.illum[i + 1]
+    return arc.t[i] + (0.5 - f0) / (f1 - f0) * (arc.t[i + 1] - arc.t[i])
+
+
+def residual_noise_sigma(t, residuals):
+    """Noise sigma per channel from the differences of fit residuals.
+
+    Von Neumann's mean-square successive difference, ``sum (r_i -
+    r_{i-1})^2 / (2 (m - 1))`` (J. von Neumann, Ann. Math. Stat. 12, 1941):
+    it removes what the residuals share with their neighbours, so a smooth
+    systematic misfit inflates it much less than the mean square. A weaker
+    floor than a known noise level; used only for channels whose noise the
+    case does not give and the smoothing spline could not estimate.
+
+    Parameters
+    ----------
+    t : ndarray (m,)
+    residuals : ndarray (m, k), NaN where missing
+
+    Returns
+    -------
+    ndarray (k,)
+    """
+    out = np.full(residuals.shape[1], np.nan)
+    for j in range(residuals.shape[1]):
+        r = residuals[np.isfinite(residuals[:, j]), j]
+        if len(r) > 2:
+            out[j] = math.sqrt(np.sum(np.diff(r) ** 2) / (2 * (len(r) - 1)))
+    return out
+
+
+
+# --------------------------------------------------------------------------
+# the result
+
+
+@dataclass(kw_only=True)
+class SolarResult(FitResult):
+    """The outcome of :func:`reconstruct_solar` (method S).
+
+    ``J``, ``n_points`` and ``sigma_fit`` are over the raw current samples, A.
+
+    Attributes
+    ----------
+    J_smoothed : float
+        The same misfit on the smoothed, resampled grid, A^2.
+    n_smoothed : int
+        Its points.
+    sigma_rel : float
+        ``sigma_fit`` over the largest ``imax_a``.
+    noise_sigma : ndarray (k,)
+        Noise sigma of each panel as the noise-floor test used it, A.
+    model_grid : ndarray (n, k)
+        Model currents on the model grid ``t``, A.
+    model_raw : ndarray (m, k)
+        Model currents at the raw sample times, A.
+    """
+
+    J_smoothed: float
+    n_smoothed: int
+    sigma_rel: float
+    noise_sigma: np.ndarray
+    model_grid: np.ndarray
+    model_raw: np.ndarray
+
+    def to_json(self):
+        """The result JSON document of ``docs/formats.md`` (plus diagnostics)."""
+        doc = insert_after(self._document(), "sigma_fit", {"sigma_rel": self.sigma_rel})
+        doc = insert_after(doc, "history", {
+            "J_smoothed": self.J_smoothed, "n_smoothed": self.n_smoothed,
+            "de_objective": self.problem.fit_on if self.problem else None})
+        doc = insert_after(doc, "noise_floor_reached", {
+            "noise_sigma_a": [float(s) for s in self.noise_sigma],
+            "noise_source": self.problem.noise_source if self.problem else None})
+        return jsonable(doc)
+
+
+#: The name the upper layers know the method-S result by.
+Result = SolarResult
+
+
+# --------------------------------------------------------------------------
+# the reconstruction
+
+
+def sun_line_rotations(problem, x, step_deg=SUN_LINE_STEP_DEG, axis_O=None):
+    """Candidates: ``x`` with its t0 attitude turned about the Sun line.
+
+    ``docs/design.md``, section 8: direct sunlight only fixes the Sun
+    direction in body axes, so the attitude turned about the Sun line (same body rates) is a
+    near-solution. Returns (n_angles, n_free), the first row ``x`` itself.
+    Only when all three angles are free over their whole ranges (else ``x``).
+    ``axis_O`` (orbital frame) replaces the Sun line
+    (:func:`workbench.fit.attitude.rotations_about`).
+    """
+    sun_O = problem.arc.sun_O[0] if axis_O is None else np.asarray(axis_O, dtype=float)
+    return rotations_about(problem.pmap, x, sun_O, step_deg)
+
+
+def solar_minimum(problem, x, source):
+    """The minimum at ``x``: J on what DE fits, J and chi-square on the raw samples."""
+    q0 = initial_quaternion(problem.pmap, x)
+    r = problem.raw_currents(x[None, :])[0] - problem.y_raw
+    J_raw = float(np.nansum(r * r))
+    # the objective is J_raw itself when DE fits the raw samples
+    J = J_raw if problem.fit_on == "raw" else float(problem.objective(x[None, :])[0])
+    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=problem.chi2(r), q0=q0, source=source)
+
+
+def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, problem=None):
+    """Reconstruct the attitude motion from solar-panel currents (method S).
+
+    Parameters
+    ----------
+    case : workbench.io.case.Case
+    telemetry : workbench.io.telemetry.Telemetry, optional
+        Use this instead of reading ``case.telemetry_file``.
+    on_generation : callable, optional
+        Receives a :class:`workbench.fit.progress.Progress` per generation
+        (and per polish stage).
+    cancel : threading.Event, optional
+        Set it to stop; the best solution so far is returned
+        (``SolarResult.cancelled``).
+    problem : Problem, optional
+        A prepared problem of :func:`build_problem` (skips reading and
+        preprocessing).
+
+    Returns
+    -------
+    SolarResult
+    """
+    t_start = time.perf_counter()
+    problem = problem or build_problem(case, telemetry)
+    case, de, pmap, cancel, ev0 = fit_setup(problem, cancel)
+    search = search_minima(problem, t_start, ev0, on_generation, cancel, solar_minimum,
+                           lambda x: sun_line_rotations(problem, x), "the Sun line", "sun-line scan")
+    est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
+                         label=", polished on raw samples")
+    x, res, final = est.x, est.res, est.final
+    evaluations = problem.evaluations - ev0
+    q, w = problem.histories(x[None, :])
+    n_raw = len(res)
+    J_raw = float(res @ res)
+    sigma_fit = math.sqrt(J_raw / max(n_raw - pmap.n_free, 1))
+    floor = final.chi2 < FLOOR_CHI2
+    model_raw = problem.raw_currents(x[None, :])[0]
+    model_grid = problem.grid_currents(x[None, :])[0]
+    message = search.message or (
+        "fit reached the noise floor" if floor else
+        f"fit did NOT reach the noise floor (reduced chi-square {final.chi2:.2f} >= "
+        f"{FLOOR_CHI2}); the solution may be a local minimum")
+    return SolarResult(
+        case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
+        correlation=est.correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
+        chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
+        evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
+        minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
+        message=message, problem=problem,
+        J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
+        n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
+        noise_sigma=problem.effective_noise(model_raw - problem.y_raw),
+        model_grid=model_grid, model_raw=model_raw)
+
+
+def recovery_errors(result, truth, q0_true):
+    """Errors of a result against a known truth (simulation studies).
+
+    Returns a dict: ``attitude_deg`` (quaternion distance at t0),
+    ``rate_deg_s`` (largest body-rate component error at t0), per-angle
+    wrapped Euler errors ``psi_deg``, ``alpha_deg``, ``phi_deg``, and the
+    absolute error of every other estimated parameter by name.
+    """
+    out = {"attitude_deg": math.degrees(float(quaternion_distance(result.q[0], q0_true)))}
+    w_true = np.array([truth["wx"], truth["wy"], truth["wz"]])
+    out["rate_deg_s"] = math.degrees(float(np.max(np.abs(result.omega_B[0] - w_true))))
+    psi, alpha, phi = euler_from_quaternion(q0_true)
+    for name, est, tru in zip(("psi", "alpha", "phi"), result.euler, (psi, alpha, phi), strict=True):
+        out[f"{name}_deg"] = abs(math.degrees(float(wrap_angle(est - tru))))
+    for n, v in result.values.items():
+        if n in truth and n not in ("wx", "wy", "wz", "psi", "alpha", "phi"):
+            out[n] = abs(v - truth[n])
+    return out
