@@ -1,6 +1,6 @@
 """Differential evolution spelled out step by step (for teaching).
 
-The fits use scipy's ``differential_evolution`` (:func:`workbench.methods.estimation.run_de`).
+The fits use scipy's ``differential_evolution`` (:class:`workbench.fit.de.DESolver`).
 This module writes one generation of the classic scheme the papers use,
 DE/rand/1/bin (R. Storn and K. Price, "Differential evolution - a simple and
 efficient heuristic for global optimization over continuous spaces",

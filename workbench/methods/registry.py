@@ -13,7 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from workbench.core.errors import InputError
-from workbench.methods import gnss, solar, tumbler
+from workbench.methods.gnss import GnssResult, build_gnss_problem, reconstruct_gnss
+from workbench.methods.solar import SolarResult, reconstruct_solar
+from workbench.methods.solar import build_problem as build_solar_problem
+from workbench.methods.tumbler import TumblerResult, build_tumbler_problem, reconstruct_tumbler
 
 
 @dataclass(frozen=True)
@@ -62,24 +65,24 @@ def _reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None, 
     if problem is not None:
         raise ValueError("reconstruct: the free-tumbler model builds its own problem; "
                          "pass problem=None")
-    return tumbler.reconstruct_tumbler(case, telemetry, on_generation=on_generation, cancel=cancel)
+    return reconstruct_tumbler(case, telemetry, on_generation=on_generation, cancel=cancel)
 
 
 SOLAR = Method(
     name="solar", letter="S", label="solar-panel currents", data="panel currents",
-    build_problem=solar.build_problem, reconstruct=solar.reconstruct_solar,
-    result_type=solar.SolarResult, attitude_frame="orbital", J_unit="A^2")
+    build_problem=build_solar_problem, reconstruct=reconstruct_solar,
+    result_type=SolarResult, attitude_frame="orbital", J_unit="A^2")
 
 GNSS = Method(
     name="gnss", letter="G", label="GNSS visibility", data="tracked GNSS satellites",
-    build_problem=gnss.build_gnss_problem, reconstruct=gnss.reconstruct_gnss,
-    result_type=gnss.GnssResult, attitude_frame="orbital", J_unit="")
+    build_problem=build_gnss_problem, reconstruct=reconstruct_gnss,
+    result_type=GnssResult, attitude_frame="orbital", J_unit="")
 
 TUMBLER = Method(
     name="tumbler", letter="T", label="free tumbler (Sun fixed in inertial space)",
     data="panel currents with relative times (BIRDS export)",
-    build_problem=tumbler.build_tumbler_problem, reconstruct=_reconstruct_tumbler,
-    result_type=tumbler.TumblerResult, attitude_frame="inertial-sun", J_unit="A^2")
+    build_problem=build_tumbler_problem, reconstruct=_reconstruct_tumbler,
+    result_type=TumblerResult, attitude_frame="inertial-sun", J_unit="A^2")
 
 #: The registered methods, by name. A new method is added here.
 REGISTERED: dict[str, Method] = {m.name: m for m in (SOLAR, GNSS, TUMBLER)}
