@@ -1,0 +1,55 @@
+"""The fitting core: the stop rule and the DE solver against scipy's own run."""
+
+import numpy as np
+from scipy.optimize import differential_evolution
+
+from workbench.fit.de import DESolver, latin_hypercube
+from workbench.fit.evolution import rastrigin
+from workbench.fit.stop import StopRule
+
+
+def test_absolute_rule_waits_for_patience_and_the_minimum_budget():
+    rule = StopRule(patience=3, tol=1e-6, collapse=False, min_generations=5)
+    flat = [1.0] * 5
+    assert not rule.should_stop(flat, np.ones(4))          # 5 generations: not past the minimum
+    assert rule.should_stop(flat + [1.0], np.ones(4))
+    assert not rule.should_stop([2.0, 1.5, 1.2, 1.0, 0.9, 0.5], np.ones(4))
+
+
+def test_collapse_is_required_when_asked():
+    rule = StopRule(patience=2, tol=1e-6)
+    stalled = [1.0, 1.0, 1.0]
+    assert not rule.should_stop(stalled, np.array([1.0, 1.5, 2.0]))
+    assert rule.should_stop(stalled, np.array([1.0, 1.001, np.inf]))      # non-finite members ignored
+    assert not rule.should_stop(stalled, np.array([np.inf, np.inf]))      # nothing finite: no collapse
+
+
+def test_relative_rule_scales_tol_by_the_best():
+    rule = StopRule(patience=1, tol=0.01, relative=True, collapse_rel=0.02, collapse_abs=1e-12)
+    assert rule.should_stop([100.0, 99.5], np.array([99.5, 100.0]))        # 0.5 < 0.01 * 99.5
+    assert not rule.should_stop([100.0, 98.0], np.array([98.0, 98.0]))
+    # an exact fit: J = 0 everywhere collapses through the absolute term
+    assert rule.collapsed(np.zeros(5)) and not StopRule(patience=1, tol=0.01).collapsed(np.full(5, -1.0))
+
+
+def test_solver_is_scipy_with_the_rule_in_its_callback():
+    lo, hi = np.full(3, -5.12), np.full(3, 5.12)
+    init = latin_hypercube(lo, hi, 20, np.random.default_rng(4))
+    rule = StopRule(patience=10, tol=1e-8)
+    run = DESolver(objective=rastrigin, lower=lo, upper=hi, stop=rule, seed=4, init=init,
+                   max_generations=300).solve()
+    best = []
+
+    def callback(intermediate_result):
+        r = intermediate_result
+        best.append(float(r.fun))
+        if rule.should_stop(best, r.population_energies):
+            raise StopIteration
+
+    ref = differential_evolution(lambda xT: rastrigin(xT.T), list(zip(lo, hi, strict=True)), maxiter=300,
+                                 init=init, recombination=0.9, rng=np.random.default_rng(4),
+                                 callback=callback, polish=False, tol=0.0, atol=0.0, updating="deferred",
+                                 vectorized=True, strategy="currenttobest1bin", mutation=(0.5, 1.0))
+    np.testing.assert_array_equal(run.x, ref.x)
+    assert run.J == ref.fun and run.generations == len(best) and run.stopped_by == "converged"
+    assert [j for _, j in run.history] == best and run.population.shape == (20, 3)
