@@ -60,7 +60,7 @@ def gnss_errors(result, sim, axis_B, center_of_pressure_m=(0.0, 0.0, 0.0), torqu
     With the antenna on a principal axis ``k`` (and the centre of pressure
     on it, or drag off), the motion turned by 180 deg about that body axis,
     with the two other rate components reversed, has the same antenna-axis
-    history (:func:`workbench.methods.estimation.axis_twin`): no GNSS data can
+    history (:func:`workbench.methods.gnss.axis_twin`): no GNSS data can
     separate the two, so the fit is scored against the nearer one (by the
     quaternion distance at t0), as ``benchmarks/gnss_study.py`` does.
 

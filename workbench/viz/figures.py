@@ -1,7 +1,7 @@
 """Plots of telemetry and fits (Bokeh), used by the report, app and notebooks.
 
 Each function returns a Bokeh model built from library objects only
-(:class:`~workbench.methods.estimation.Result`, telemetry, resampled series), so the
+(:class:`~workbench.methods.solar.SolarResult`, telemetry, resampled series), so the
 HTML report, the Panel app and the notebooks show the same figures.
 """
 
@@ -155,7 +155,7 @@ def _gnss_quality_html(result, status):
     return (f"<p>J = {result.J:.5g} ({html.escape(doc['J_unit'])}); axis residual "
             f"{doc['axis_residual_rms_deg']:.2f} deg RMS against the {html.escape(doc['axis_estimator'])} "
             f"estimates (their expected error on this geometry: "
-            f"{math.degrees(float(result.noise_sigma[0])):.2f} deg); "
+            f"{math.degrees(float(result.axis_noise_rad)):.2f} deg); "
             f"{100 * doc['misclassified_fraction']:.2f} % of satellite-epochs misclassified; "
             f"estimator error level {status}.</p>")
 

@@ -196,7 +196,7 @@ class SceneData:
 
     @classmethod
     def from_result(cls, result):
-        """Take the arrays from a :class:`workbench.methods.estimation.Result` (or a free-tumbler result)."""
+        """Take the arrays from a :class:`workbench.methods.solar.SolarResult` (or a free-tumbler result)."""
         if hasattr(result, "fit"):
             return scene_data_from_tumbler(result)
         arc = result.problem.arc
@@ -249,7 +249,7 @@ def scene_data_from_problem(problem, q, model):
 
     Parameters
     ----------
-    problem : workbench.methods.estimation.Problem
+    problem : workbench.methods.solar.Problem
     q : (n, 4) attitude on ``problem.arc.t``
     model : (n, k) model currents on the same grid
     """
