@@ -12,9 +12,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import differential_evolution
-from scipy.stats import qmc
 
+from workbench.fit.de import DESolver, latin_hypercube
+from workbench.fit.stop import StopRule
 from workbench.methods.tumbler.settings import NONLINEAR
 
 
@@ -30,15 +30,11 @@ class StageReport:
     rms_a: float
 
 
-def _lhs(problem, n, rng):
-    sampler = qmc.LatinHypercube(d=len(problem.free), rng=rng)
-    return qmc.scale(sampler.random(n), problem.lower, problem.upper)
-
-
 def run_de_stage(problem, init, seed, settings, cancel=None, on_generation=None, collapse=True):
     """One DE run (current-to-best/1/bin, dithered F) from population ``init``.
 
-    scipy's :func:`~scipy.optimize.differential_evolution` with
+    :class:`workbench.fit.de.DESolver` (scipy's
+    :func:`~scipy.optimize.differential_evolution`) with
     ``mutation = (0.5, 1.0)`` (dither), ``recombination = 0.9``, deferred
     (whole-population) updating on the vectorised ``problem.objective``, no
     final polish, and the random generator seeded with ``seed``.
@@ -85,30 +81,13 @@ def run_de_stage(problem, init, seed, settings, cancel=None, on_generation=None,
         The population after the last generation (``init`` if none ran).
     generations : int
     """
-    state = {"hist": [], "pop": init, "energies": None}
-
-    def cb(intermediate_result):
-        r = intermediate_result
-        state["hist"].append(float(r.fun))
-        state["pop"] = np.array(r.population)
-        if on_generation is not None:
-            on_generation(len(state["hist"]), float(r.fun))
-        if cancel is not None and cancel.is_set():
-            raise StopIteration
-        h = state["hist"]
-        if len(h) > settings.patience and h[-settings.patience - 1] - h[-1] < settings.tol * h[-1]:
-            e = np.asarray(r.population_energies)
-            e = e[np.isfinite(e)]
-            if not collapse or (e.size and np.std(e) <= 0.02 * np.mean(e) + 1e-12):
-                raise StopIteration
-
-    bounds = list(zip(problem.lower, problem.upper, strict=True))
-    res = differential_evolution(lambda xT: problem.objective(xT.T), bounds,
-                                 strategy="currenttobest1bin", mutation=(0.5, 1.0),
-                                 recombination=0.9, maxiter=settings.max_generations, init=init,
-                                 rng=np.random.default_rng(seed), callback=cb, polish=False,
-                                 tol=0.0, atol=0.0, updating="deferred", vectorized=True)
-    return np.asarray(res.x), float(res.fun), state["pop"], len(state["hist"])
+    rule = StopRule(patience=settings.patience, tol=settings.tol, relative=True, collapse=collapse,
+                    collapse_rel=0.02, collapse_abs=1e-12)
+    report = None if on_generation is None else (lambda p: on_generation(p.generation, p.best_J))
+    run = DESolver(objective=problem.objective, lower=problem.lower, upper=problem.upper, stop=rule,
+                   seed=seed, strategy="robust", crossover=0.9, max_generations=settings.max_generations,
+                   init=init, cancel=cancel, on_generation=report).solve()
+    return run.x, run.J, np.array(run.population), run.generations
 
 
 def continuation_heads(arc_length_s, continuation_s):
@@ -155,12 +134,12 @@ def search(problem, settings=None, cancel=None, continuation=True, on_stage=None
             if pop is not None and pop.shape[1] != len(sub.free):
                 pop = pop[:, :n_share]      # ceiling -> share: drop isat (the last)
             if pop is None:
-                init = _lhs(sub, s.population, rng)
+                init = latin_hypercube(sub.lower, sub.upper, s.population, rng)
             else:
                 J = sub.objective(pop)
                 order = np.argsort(J)
                 keep = pop[order[: (2 * s.population) // 3]]
-                init = np.vstack([keep, _lhs(sub, s.population - len(keep), rng)])
+                init = np.vstack([keep, latin_hypercube(sub.lower, sub.upper, s.population - len(keep), rng)])
             x, J, pop, gens = run_de_stage(sub, init, s.seed + 1000 * k + int(head), s, cancel,
                                            collapse=head == heads[-1])
             problem.evaluations += sub.evaluations
