@@ -18,17 +18,17 @@ import pytest
 from helpers import assert_same_numbers
 
 from workbench.core.constants import MU_EARTH, R_EARTH_EQ
-from workbench.core.errors import InputError
-from workbench.core.frames import quaternion_about_axis, quaternion_distance, quaternion_from_euler, quaternion_multiply
-from workbench.core.orbit import (
+from workbench.core.constellations import (
     GPS_BASELINE_SLOTS,
     gnss_id_from_name,
     load_constellations,
     nominal_constellation,
     propagate_constellation,
     read_constellation_tle,
-    tle_for_circular_orbit,
 )
+from workbench.core.errors import InputError
+from workbench.core.frames import quaternion_about_axis, quaternion_distance, quaternion_from_euler, quaternion_multiply
+from workbench.core.orbit import tle_for_circular_orbit
 from workbench.core.sensors import (
     antenna_axis_orbital,
     axis_cone,

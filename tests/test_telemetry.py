@@ -18,8 +18,8 @@ import pytest
 from scipy.interpolate import make_smoothing_spline
 from scipy.spatial.transform import Rotation
 
+from workbench.core.constellations import normalize_satellite_id
 from workbench.core.errors import InputError
-from workbench.core.orbit import normalize_satellite_id
 from workbench.io.gnss_log import read_gnss_log, write_gnss_log
 from workbench.io.smoothing import (
     _SmoothingProblem,

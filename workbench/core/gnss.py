@@ -4,7 +4,7 @@ orbital frame, and which of them the Earth blocks (``docs/design.md``, section 6
 from __future__ import annotations
 
 from workbench.core.arc import prepare_arc
-from workbench.core.orbit import load_constellations, propagate_constellation
+from workbench.core.constellations import load_constellations, propagate_constellation
 from workbench.core.sensors import lines_of_sight
 
 

@@ -3,7 +3,7 @@
 A ``time`` column and a ``tracked`` column with the space-separated ids of
 the satellites the receiver tracked at that epoch; UTF-8, comma separated,
 with a header row. Ids are normalised (``G05``, ``R720``, ``E11``...) by
-:func:`workbench.core.orbit.normalize_satellite_id`. The writer is atomic.
+:func:`workbench.core.constellations.normalize_satellite_id`. The writer is atomic.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from workbench.core.constellations import normalize_satellite_id
 from workbench.core.errors import InputError
-from workbench.core.orbit import normalize_satellite_id
 from workbench.io.atomic import write_text_atomic
 from workbench.io.csv_table import (
     as_utc,

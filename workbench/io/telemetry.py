@@ -26,7 +26,7 @@ from an absolute UTC epoch (an aware :class:`datetime.datetime`).
 
 from __future__ import annotations
 
-from workbench.core.orbit import normalize_satellite_id
+from workbench.core.constellations import normalize_satellite_id
 from workbench.io.birds import (
     BIRDS_PANELS,
     BIRDS_QUANTUM_A,

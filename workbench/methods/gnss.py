@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.core.arc import arc_grid, prepare_arc
+from workbench.core.constellations import load_constellations
 from workbench.core.errors import InputError
 from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia
 from workbench.core.frames import quaternion_about_axis, quaternion_distance, quaternion_multiply
 from workbench.core.gnss import gnss_geometry
-from workbench.core.orbit import load_constellations
 from workbench.core.sensors import (
     antenna_axis_orbital,
     estimate_axis,

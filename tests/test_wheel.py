@@ -1,0 +1,111 @@
+"""The installed wheel, run outside the checkout.
+
+Truth: pip's own build and install of the wheel (``pip wheel .``, then
+``pip install`` into a fresh venv in a temporary folder), and the same
+reconstruction run from the checkout. The fresh venv borrows the test
+venv's third-party packages through a ``.pth`` line (no download; such a
+line adds a folder to ``sys.path`` but runs none of its ``.pth`` files, so
+the checkout's editable install stays out) and gets the workbench only
+from the wheel.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from helpers import ROOT, free_port
+
+from workbench.io.case import load_case
+from workbench.methods import reconstruct
+
+pytestmark = pytest.mark.slow
+
+SAMPLES = sorted(p.parent.name for p in (ROOT / "data").glob("*/case.toml"))
+
+
+def _run(cmd, cwd, timeout=600, **kw):
+    proc = subprocess.run([str(c) for c in cmd], cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          **kw)
+    assert proc.returncode == 0, f"{' '.join(map(str, cmd))} exited {proc.returncode}:\n{proc.stderr[-3000:]}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """A fresh venv with the wheel of this checkout installed: ``(venv, outside)``,
+    ``outside`` an empty folder far from the checkout to run in."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    _run([sys.executable, "-m", "pip", "wheel", ROOT, "--no-deps", "-q", "-w", tmp / "dist"], cwd=tmp)
+    (wheel,) = (tmp / "dist").glob("*.whl")
+    venv = tmp / "venv"
+    _run([sys.executable, "-m", "venv", venv], cwd=tmp)
+    (site,) = (venv / "lib").glob("python*/site-packages")
+    (site / "test-venv-packages.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    _run([venv / "bin" / "python", "-m", "pip", "install", "--no-deps", "-q", wheel], cwd=tmp)
+    outside = tmp / "elsewhere"
+    outside.mkdir()
+    return venv, outside
+
+
+def _environ():
+    """Our environment without anything that would put the checkout on the path."""
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+
+
+def test_the_wheel_carries_the_samples_and_the_app_and_imports_from_the_venv(installed):
+    venv, outside = installed
+    out = _run([venv / "bin" / "python", "-c",
+                "import json, workbench, workbench.io.samples as s, workbench.app.page as p; "
+                "print(json.dumps([workbench.__file__, sorted(s.sample_cases()), p.__file__]))"],
+               cwd=outside, env=_environ()).stdout
+    module, samples, page = json.loads(out)
+    assert Path(module).is_relative_to(venv) and Path(page).is_relative_to(venv)
+    assert samples == SAMPLES
+
+
+def test_workbench_reconstruct_of_a_bundled_sample_equals_the_checkouts_run(installed):
+    venv, outside = installed
+    out = outside / "aist-like.json"
+    _run([venv / "bin" / "workbench", "reconstruct", "aist-like", "--out", out, "--quiet"], cwd=outside,
+         env=_environ())
+    doc = json.loads(out.read_text())
+    ours = reconstruct(load_case(ROOT / "data" / "aist-like" / "case.toml")).to_json()
+    # the same code on the same seed: the same arithmetic, so the same numbers
+    assert doc["q0"] == ours["q0"]
+    assert doc["J"] == ours["J"]
+    assert doc["parameters"] == ours["parameters"]
+
+
+def test_workbench_serve_from_the_wheel_serves_the_app_page(installed, tmp_path):
+    venv, outside = installed
+    port = free_port()
+    env = dict(_environ(), WORKBENCH_VISER_PORT=str(free_port()))
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as sink:
+        proc = subprocess.Popen([str(venv / "bin" / "workbench"), "serve", "--port", str(port), "--",
+                                 "--liveness"], cwd=outside, stdout=sink, stderr=subprocess.STDOUT, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/liveness", timeout=5):
+                    break
+            except OSError:
+                assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-2000:]
+                time.sleep(0.3)
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/recon", timeout=120) as page:
+            assert page.status == 200
+            assert "bokeh" in page.read().decode().lower()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
