@@ -1,6 +1,6 @@
 """Assertions and fixtures' building blocks used by several test files."""
 
-import importlib.util
+import importlib
 import os
 import socket
 import subprocess
@@ -75,13 +75,10 @@ def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel
             proc.wait()
 
 
-def load_app_module(name):
-    """apps/recon.py imported as module ``name`` (it is a script, not a package)."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / "apps" / "recon.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+def load_app_module(name=None):
+    """The app's package, :mod:`workbench.app` (``apps/recon.py`` only serves its
+    page); ``name`` is not used (it named the script's module once)."""
+    return importlib.import_module("workbench.app")
 
 
 def shrunk_study_case_text(duration_s, population, patience, max_generations, min_generations,

@@ -1,7 +1,7 @@
 """The Panel app's state model, driven without a browser.
 
-``apps/recon.py`` is loaded as a module; its :class:`FitSession` (the state
-of one browser session) and :class:`ReconApp` (the Panel ``Viewer``) are
+:class:`workbench.app.FitSession` (the state of one browser session) and
+:class:`workbench.app.ReconApp` (the Panel ``Viewer`` of its page) are
 driven directly: widgets are set from Python, the fit runs in its worker
 thread and the page updates are applied synchronously (there is no Bokeh
 document outside ``panel serve``).
@@ -23,22 +23,17 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import panel as pn
 import pytest
-from helpers import assert_same_parameters, load_app_module
+from helpers import assert_same_parameters
 
+from workbench.app import FitSession, ReconApp, bundled_cases
 from workbench.core.errors import InputError
 from workbench.io.case import load_case
 from workbench.viz.scene import SceneData
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE = ROOT / "data" / "aist-like" / "case.toml"
-
-
-def _load_app_module():
-    return load_app_module("recon_app_under_test")
-
-
-recon = _load_app_module()
 
 #: Small, fast fit settings (the DE budget is not what is tested here).
 FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patience": 8, "tol": 0.0,
@@ -60,7 +55,7 @@ def telemetry_bytes(tmp_path_factory):
 
 @pytest.fixture()
 def session():
-    s = recon.FitSession()
+    s = FitSession()
     s.load_bundled("aist-like")
     return s
 
@@ -77,7 +72,7 @@ def _fast_settings(s, **de):
 def test_bundled_case_table_equals_case_file_exactly():
     # truth: the case file parsed with tomllib (bounds in case units), not the workbench loader
     doc = tomllib.loads(CASE.read_text())
-    s = recon.FitSession()
+    s = FitSession()
     s.load_bundled("aist-like")
     frame = s.parameter_frame().set_index("parameter")
     for name, entry in doc["parameters"].items():
@@ -165,7 +160,7 @@ def test_renaming_a_column_rereads_the_telemetry(session, telemetry_bytes):
 
 
 def test_upload_larger_than_the_limit_is_refused():
-    s = recon.FitSession(max_upload_mb=0.001)
+    s = FitSession(max_upload_mb=0.001)
     s.load_bundled("aist-like")
     with pytest.raises(InputError, match="upload limit"):
         s.load_telemetry(b"time,I1\n" + b"0" * 5000, "big.csv")
@@ -230,7 +225,7 @@ def test_downloaded_case_toml_reproduces_the_settings(session, telemetry_bytes, 
 
 
 def test_viewer_shows_a_bad_upload_and_keeps_working(telemetry_bytes):
-    app = recon.ReconApp()
+    app = ReconApp()
     app.w_telemetry.filename = "broken.csv"
     app.w_telemetry.value = b"time;I1;I2\n1;2;3\n"
     assert app.alert.visible and "broken.csv" in app.alert.object and "row 1" in app.alert.object
@@ -246,7 +241,7 @@ def test_viewer_shows_a_bad_upload_and_keeps_working(telemetry_bytes):
 
 
 def test_fixing_a_parameter_in_the_table_fills_a_value():
-    app = recon.ReconApp()
+    app = ReconApp()
     df = app.w_params.value.copy()
     df.loc[df.parameter == "mu", "estimate"] = False
     app.w_params.value = df
@@ -261,7 +256,7 @@ def test_fixing_a_parameter_in_the_table_fills_a_value():
 
 
 def _viewer_with_fast_fit(telemetry_bytes, **de):
-    app = recon.ReconApp()
+    app = ReconApp()
     app.w_telemetry.filename = "short.csv"
     app.w_telemetry.value = telemetry_bytes
     widgets = {"population": app.w_population, "max_generations": app.w_max_gen,
@@ -291,7 +286,7 @@ def test_viewer_run_streams_every_generation_and_shows_the_result(telemetry_byte
     assert np.all(np.diff(J) <= 0)
     assert app.n_stream_updates >= 1
     assert app.tabs.active == 2 and not app.w_run.disabled and app.w_stop.disabled
-    page = "".join(str(o.object) for o in app.result_pane.select(recon.pn.pane.HTML))
+    page = "".join(str(o.object) for o in app.result_pane.select(pn.pane.HTML))
     for n in r.case.parameters:
         assert f"<td>{n}</td>" in page
     doc = json.loads(app.session.result_json())
@@ -328,7 +323,7 @@ def test_stop_ends_the_run_and_keeps_the_best_so_far(telemetry_bytes):
 
 
 def test_an_exception_in_a_run_is_shown_and_the_session_recovers(telemetry_bytes, monkeypatch):
-    import workbench.methods.estimation as est
+    import workbench.methods as est
 
     def boom(*a, **k):
         raise RuntimeError("injected failure")
@@ -346,8 +341,8 @@ def test_an_exception_in_a_run_is_shown_and_the_session_recovers(telemetry_bytes
 
 
 def test_two_sessions_run_at_once_without_sharing_state(telemetry_bytes):
-    a = recon.FitSession()
-    b = recon.FitSession()
+    a = FitSession()
+    b = FitSession()
     for s, seed in ((a, 5), (b, 6)):
         s.load_bundled("aist-like")
         s.load_telemetry(telemetry_bytes, "short.csv")
@@ -374,7 +369,7 @@ def test_run_without_telemetry_or_free_parameters_is_refused(session):
 
 def test_gnss_case_runs_in_the_viewer_and_shows_the_axis_fit():
     from workbench.viz.figures import antenna_sky
-    app = recon.ReconApp(case_name="gnss-demo")
+    app = ReconApp(case_name="gnss-demo")
     assert not app.alert.visible, app.alert.object
     assert app.w_method.value == "gnss" and "epochs of tracked GNSS satellites" in app.status.object
     # the Data tab: the log table, sky plots and the axis estimates
@@ -394,7 +389,7 @@ def test_gnss_case_runs_in_the_viewer_and_shows_the_axis_fit():
     r = app.session.result
     doc = json.loads(app.session.result_json())
     assert doc["method"] == "gnss" and len(doc["axis_series"]["fit_O"]) == len(r.problem.t_obs)
-    titles = [getattr(o.object, "title", None) for o in app.result_pane.select(recon.pn.pane.Bokeh)]
+    titles = [getattr(o.object, "title", None) for o in app.result_pane.select(pn.pane.Bokeh)]
     assert any(t is not None and "antenna axis" in t.text for t in titles)
 
 
@@ -408,7 +403,7 @@ BIRDS_QUICK = {"population": 20, "restarts": 1, "max_generations": 40}
 
 
 def _birds_viewer(**settings):
-    app = recon.ReconApp(case_name="birds-uguisu")
+    app = ReconApp(case_name="birds-uguisu")
     widgets = {"population": app.w_population, "restarts": app.w_restarts, "max_generations": app.w_max_gen,
                "patience": app.w_patience, "seed": app.w_seed}
     for k, v in settings.items():
@@ -419,8 +414,8 @@ def _birds_viewer(**settings):
 
 def test_the_birds_case_is_bundled_and_loads_its_telemetry_without_an_alert():
     import csv
-    assert "birds-uguisu" in recon.bundled_cases()
-    app = recon.ReconApp(case_name="birds-uguisu")
+    assert "birds-uguisu" in bundled_cases()
+    app = ReconApp(case_name="birds-uguisu")
     assert app.w_case.value == "birds-uguisu" and "birds-uguisu" in app.w_case.options
     assert not app.alert.visible, app.alert.object
     assert app.frame_note.visible and "Free-tumbler" in app.frame_note.object
@@ -442,7 +437,7 @@ def test_the_birds_case_is_bundled_and_loads_its_telemetry_without_an_alert():
 def test_the_birds_parameter_table_is_the_free_tumblers_with_psi_fixed():
     # truth: the case file parsed with tomllib; psi is fixed at 0 by the frame, p and k_a have no role
     doc = tomllib.loads(BIRDS_CASE.read_text())
-    s = recon.FitSession()
+    s = FitSession()
     s.load_bundled("birds-uguisu")
     frame = s.parameter_frame().set_index("parameter")
     assert not bool(frame.loc["psi", "estimate"]) and frame.loc["psi", "value"] == 0.0
@@ -463,7 +458,7 @@ def test_the_birds_parameter_table_is_the_free_tumblers_with_psi_fixed():
 
 
 def test_estimating_psi_of_the_free_tumbler_is_refused_with_the_frames_message():
-    app = recon.ReconApp(case_name="birds-uguisu")
+    app = ReconApp(case_name="birds-uguisu")
     before = app.session.case
     df = app.w_params.value.copy()
     df.loc[df.parameter == "psi", ["estimate", "lower", "upper"]] = [True, 0.0, 360.0]
@@ -473,7 +468,7 @@ def test_estimating_psi_of_the_free_tumbler_is_refused_with_the_frames_message()
 
 
 def test_a_bad_tumbler_table_is_refused_at_load_and_the_case_kept():
-    s = recon.FitSession()
+    s = FitSession()
     s.load_bundled("birds-uguisu")
     text = BIRDS_CASE.read_text().replace("restarts = 3", "restarts = 3\npopulation = 2")
     with pytest.raises(InputError, match=r"\[tumbler\]\.population"):
@@ -495,7 +490,7 @@ def test_the_birds_case_runs_in_the_viewer_and_shows_its_result(tmp_path):
     np.testing.assert_array_equal(app.conv_source.data["J"], [h[1] for h in r.history])
     assert "continuation stage" in app.conv_fig.title.text
     # the parameters on the page, psi among them fixed at 0
-    page = "".join(str(o.object) for o in app.result_pane.select(recon.pn.pane.HTML))
+    page = "".join(str(o.object) for o in app.result_pane.select(pn.pane.HTML))
     for n in r.case.parameters:
         assert f"<td>{n}</td>" in page
     assert r.case.parameters["psi"].fixed and r.values["psi"] == 0.0
@@ -505,7 +500,7 @@ def test_the_birds_case_runs_in_the_viewer_and_shows_its_result(tmp_path):
     head = app.result_pane.objects[0].object
     assert f"RMS {1e3 * r.fit.rms_a:.1f} mA over {res.size} samples" in head
     # the measured-vs-model figures, one per panel, and the attitude history
-    titles = [getattr(o.object, "title", None) for o in app.result_pane.select(recon.pn.pane.Bokeh)]
+    titles = [getattr(o.object, "title", None) for o in app.result_pane.select(pn.pane.Bokeh)]
     texts = [t.text for t in titles if t is not None]
     assert sum(t.split(" ")[0] in r.case.panel_columns for t in texts) == len(r.case.panel_columns)
     assert "residuals, measured - model" in texts and "body rates" in texts
@@ -553,7 +548,7 @@ def test_stop_ends_a_birds_run_with_the_best_so_far():
 
 
 def test_method_switch_asks_for_the_right_file(telemetry_bytes):
-    app = recon.ReconApp()
+    app = ReconApp()
     app.w_telemetry.filename = "short.csv"
     app.w_telemetry.value = telemetry_bytes
     app.w_method.value = "gnss"
@@ -588,7 +583,7 @@ def test_every_corpus_input_is_an_error_message_in_the_app_and_the_session_works
     # each malformed file of tests/corpus, fed to the app's session the
     # way the page does (upload, pasted TOML or TLE), gives an InputError (what
     # the page shows) and leaves the previous case and telemetry in place
-    s = recon.FitSession()
+    s = FitSession()
     s.load_bundled(APP_KINDS[entry["kind"]])
     before = (s.case.name, s.telemetry_name)
     data = (CORPUS / entry["file"]).read_bytes()

@@ -8,19 +8,19 @@ viser's own node registry; orientations are checked against the A(q) of
 conversions; colours against Bokeh's Viridis256 palette and the ordering of the currents.
 """
 
-import importlib.util
 import re
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import panel as pn
 import pytest
 import viser  # noqa: E402
 from helpers import free_port
 from scipy.spatial.transform import Rotation, Slerp
 from viser.transforms import SO3  # noqa: E402
 
+from workbench.app import ReconApp  # noqa: E402
 from workbench.core.constants import R_EARTH_MEAN  # noqa: E402
 from workbench.core.frames import attitude_matrix, quaternion_from_euler  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
@@ -298,11 +298,7 @@ def test_app_wiring_live_best_result_and_time_player(server):
     # truth: the Result the app's own fit returns (its q at each grid time) and
     # the plots' time axis in minutes; the app is not served, so its scene is
     # given a SessionView on the test server and a raw websocket client
-    spec = importlib.util.spec_from_file_location("recon_app_viz3d_test", ROOT / "apps" / "recon.py")
-    recon = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = recon
-    spec.loader.exec_module(recon)
-    app = recon.ReconApp()
+    app = ReconApp()
     for w, v in ((app.w_population, 20), (app.w_max_gen, 5), (app.w_min_gen, 0), (app.w_restarts, 1),
                  (app.w_polish, False), (app.w_strategy, "published")):
         w.value = v
@@ -327,7 +323,7 @@ def test_app_wiring_live_best_result_and_time_player(server):
             assert app._spans and all(abs(sp.location - r.t[k] / 60.0) < 1e-12 for sp in app._spans)
         # clicking a Result plot (a Bokeh Tap event at x minutes) moves the time to the nearest grid point
         from bokeh.events import Tap
-        figs = [o.object for o in app.result_pane.select(recon.pn.pane.Bokeh)
+        figs = [o.object for o in app.result_pane.select(pn.pane.Bokeh)
                 if "tap" in getattr(o.object, "_event_callbacks", {})]
         assert figs
         k = len(r.t) // 3

@@ -1,0 +1,92 @@
+"""The Data tab: the telemetry as read and what the fit will see."""
+
+import html
+
+import numpy as np
+import pandas as pd
+import panel as pn
+from bokeh.models import BoxAnnotation
+
+from workbench.app.panes import FIG_KEY, grid, hide_legends
+from workbench.core.errors import InputError
+from workbench.viz.figures import currents_figures, gnss_data_figures
+
+
+class DataTab(pn.viewable.Viewer):
+    """A preview table of the telemetry and its plots, per method."""
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self.data_info = pn.pane.Markdown("", sizing_mode="stretch_width")
+        self.data_table = pn.widgets.Tabulator(pd.DataFrame(), disabled=True, show_index=False,
+                                               pagination="local", page_size=8, sizing_mode="stretch_width")
+        self.data_plots = pn.Column(sizing_mode="stretch_width")
+        self._layout = pn.Column(self.data_info, self.data_table, self.data_plots, sizing_mode="stretch_width")
+
+    def __panel__(self):
+        return self._layout
+
+    def show(self, session):
+        """The session's telemetry: preview table and plots (the problem is prepared here)."""
+        if session.telemetry is None:
+            self.data_info.object = "### No telemetry\nUpload a telemetry CSV in the sidebar (*1 · Load*)."
+            self.data_table.value = pd.DataFrame()
+            self.data_table.visible = False
+            self.data_plots.objects = []
+            return
+        self.data_info.object = f"### Telemetry\n{html.escape(session.telemetry_summary())}"
+        self.data_table.value = session.telemetry_frame()
+        self.data_table.visible = True
+        try:
+            pr = session.prepare()
+        except InputError as e:
+            self.data_plots.objects = [pn.pane.Alert(html.escape(str(e)), alert_type="warning")]
+            return
+        name = session.method().name
+        if name == "gnss":
+            self._show_gnss(pr)
+        elif name == "tumbler":
+            self._show_tumbler(session.telemetry, *pr)
+        else:
+            self._show_currents(pr, session.case.panel_columns)
+
+    def _show_currents(self, pr, columns):
+        """Method S: raw samples and the smoothed series on the model grid, per panel."""
+        figs = currents_figures(pr.samples.t, pr.y_raw, columns, t_grid=pr.arc.t,
+                                y_smooth=pr.y, width=375, height=200)
+        hide_legends(figs)
+        self.data_plots.objects = [pn.pane.Markdown("#### Raw samples and the smoothed series (model grid)"),
+                                   pn.pane.Markdown(FIG_KEY, styles={"font-size": "12px"}),
+                                   grid(figs)]
+
+    def _show_gnss(self, pr):
+        """Method G: lines of sight around the estimated axis, the per-epoch axis estimates."""
+        sky, (fc, fn) = gnss_data_figures(pr, width=750)
+        self.data_plots.objects = [
+            pn.pane.Markdown("#### Lines of sight around the estimated antenna axis "
+                             "(green tracked, grey not tracked, red behind the Earth; dashed: the cone)"),
+            pn.GridBox(*[pn.pane.Bokeh(f) for f in sky], ncols=2),
+            pn.pane.Markdown("#### Per-epoch antenna-axis estimates"), pn.pane.Bokeh(fc), pn.pane.Bokeh(fn)]
+
+    def _show_tumbler(self, tel, session, arc):
+        """The free tumbler: the session as read, the fitted arc shaded."""
+        t0 = float(session.t_s[0])
+        a = arc.t0_s - t0
+        b = a + float(arc.t[-1])
+        figs = currents_figures(np.asarray(tel.t_s, float) - t0, np.asarray(tel.currents, float),
+                                list(tel.columns), width=375, height=200)
+        hide_legends(figs)
+        for f, dead in zip(figs, session.dead, strict=True):
+            f.add_layout(BoxAnnotation(left=a / 60.0, right=b / 60.0, fill_color="#1f77b4", fill_alpha=0.15))
+            f.xaxis.axis_label = "time from the first sample, min"
+            if dead:
+                f.title.text += " (dead channel: not fitted)"
+        dead = [c for c, d in zip(session.columns, session.dead, strict=True) if d]
+        offsets = ", ".join(f"{c} {1e3 * o:.1f}" for c, o in zip(session.columns, session.offsets, strict=True))
+        self.data_plots.objects = [
+            pn.pane.Markdown(f"#### The session as read; shaded: the arc the fit sees ({a:.0f} .. {b:.0f} s "
+                             f"from the first sample, {len(arc.t)} samples)"),
+            pn.pane.Markdown(f"Free-tumbler model: no smoothing, the samples are fitted as read. Eclipse "
+                             f"zero offsets (mA): {html.escape(offsets)}. Dead channels: "
+                             f"{html.escape(', '.join(dead) or 'none')}.", styles={"font-size": "12px"}),
+            grid(figs)]

@@ -1,0 +1,515 @@
+"""One browser session's case, telemetry, fit and result (no widgets).
+
+Every user-input problem raises :class:`~workbench.core.errors.InputError`;
+the page shows it. Edits are applied to the case's TOML document
+(:func:`~workbench.io.case.case_to_dict`) and read back with
+:func:`~workbench.io.case.case_from_dict`, so every setting is validated by
+the same code as a case file and the downloaded TOML reproduces the run. The
+fit runs as a :class:`~workbench.app.jobs.BackgroundJob` and hands its
+progress over through a lock-protected buffer (:meth:`FitSession.drain`).
+"""
+
+import dataclasses
+import io
+import json
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from workbench import methods
+from workbench.app.config import (
+    ALLOWED_DIRS,
+    DATA,
+    DEFAULT_CASE,
+    MAX_UPLOAD_MB,
+    MODEL_INTERVAL_S,
+    TUMBLER_DE_KEYS,
+    bundled_cases,
+)
+from workbench.app.jobs import BackgroundJob, log
+from workbench.core.errors import InputError
+from workbench.core.orbit import load_constellations
+from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_to_dict, dump_case, load_case
+from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
+from workbench.methods import current_limits, method_of, settings_from_case
+
+#: What a method's telemetry file is, for the message when a loaded file is not one.
+TELEMETRY_KINDS = {"gnss": "a tracked-satellite log (columns time, tracked)",
+                   "solar": "a telemetry CSV of panel currents"}
+
+
+def number(x):
+    """A table cell as a plain float (NaN when blank or not a number)."""
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def is_tumbler(case):
+    """Whether ``case`` is fitted by the free-tumbler model (its own parameters, settings and progress)."""
+    return method_of(case).name == "tumbler"
+
+
+def _with_normals(case, telemetry):
+    """A BIRDS session with the case's panel normals (the Panels table); other telemetry as is."""
+    if getattr(telemetry, "normals_B", None) is None:
+        return telemetry
+    return dataclasses.replace(telemetry, normals_B=np.asarray(case.panels, dtype=float))
+
+
+class Snapshot:
+    """What the worker produced since the last :meth:`FitSession.drain`."""
+
+    __slots__ = ("history", "progress", "model", "problem", "finished", "status", "error", "result")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+
+class FitSession(BackgroundJob):
+    """One browser session's case, telemetry, run and result."""
+
+    thread_name = "workbench-fit"
+    label = "fit"
+    failure_prefix = "the fit failed: "
+
+    def __init__(self, max_upload_mb=MAX_UPLOAD_MB):
+        super().__init__()
+        self.max_upload_bytes = int(max_upload_mb * 1024 * 1024)
+        self.base_case = None      # as loaded
+        self.case = None           # as edited (validated)
+        self.case_label = ""
+        self.telemetry = None
+        self.telemetry_bytes = None
+        self.telemetry_name = None
+        self.telemetry_uploaded = False
+        self.problem = None
+        self.result = None
+        self.status = "idle"       # idle | running | done | cancelled | error
+        self.error = ""
+        self.run_case = None
+        self.per_stage_progress = False
+        self._lock = threading.Lock()
+        self._reset_buffer()
+
+    # ---------------------------------------------------------------- loading
+
+    def load_bundled(self, name, data_dir=DATA):
+        cases = bundled_cases(data_dir)
+        if name not in cases:
+            raise InputError(f"no bundled case {name!r} (have {', '.join(cases) or 'none'})", "case picker")
+        self._set_case(load_case(cases[name], allowed_dirs=ALLOWED_DIRS), f"bundled case {name}")
+
+    def load_case_text(self, text, source="pasted TOML"):
+        """A case from TOML text; relative file names resolve in the current case's folder."""
+        if isinstance(text, bytes):
+            self._check_size(text, source)
+            try:
+                text = text.decode("utf-8-sig")
+            except UnicodeDecodeError as e:
+                raise InputError(f"not UTF-8 text (byte {e.start})", source) from None
+        if not text.strip():
+            raise InputError("the case TOML is empty", source)
+        base = self.base_case.base_dir if self.base_case is not None else DATA / DEFAULT_CASE
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"invalid TOML: {e}", source) from None
+        # parsed as text, never taken for a path (a pasted "/etc/x.toml" is just bad TOML)
+        self._set_case(case_from_dict(doc, source=source, base_dir=base, allowed_dirs=ALLOWED_DIRS), source)
+
+    def _set_case(self, case, label):
+        """Make ``case`` current, with its telemetry; on any error nothing changes."""
+        self._require_idle()
+        self.model_parameters(case)     # the free tumbler's [tumbler] and psi are checked here
+        telemetry, name, uploaded, data = None, self.telemetry_name, self.telemetry_uploaded, None
+        f = case.telemetry_file
+        if f is not None and Path(f).is_file():
+            # the readers' size limit, before reading
+            if Path(f).stat().st_size > max_input_bytes():
+                raise InputError(f"the file is {Path(f).stat().st_size / 2**20:.0f} MB, more than the "
+                                 f"{max_input_bytes() / 2**20:.0f} MB limit (WORKBENCH_MAX_INPUT_MB)",
+                                 Path(f).name)
+            data, name, uploaded = Path(f).read_bytes(), Path(f).name, False
+        elif self.telemetry_bytes is not None:
+            # keep the user's upload when the new case names no readable file
+            data = self.telemetry_bytes
+        if data is not None:
+            telemetry = self._read_telemetry(data, name, case)
+        # commit: only now does the session change
+        self.base_case = case
+        self.case = case
+        self.case_label = label
+        self.problem = None
+        self.telemetry, self.telemetry_bytes = telemetry, data
+        self.telemetry_name, self.telemetry_uploaded = name, uploaded
+
+    def set_method(self, method):
+        """Switch the case between the methods of the registry that read their
+        own kind of file (S and G: the method's default parameters; the loaded
+        file is re-read in the new format)."""
+        self._require_idle()
+        doc = case_to_dict(self.base_case)
+        if doc["case"].get("method") == method:
+            return
+        doc["case"]["method"] = method
+        doc.pop("parameters", None)
+        if method != "gnss":
+            doc.pop("gnss", None)
+        case = case_from_dict(doc, source="method switch", base_dir=self.base_case.base_dir,
+                              allowed_dirs=ALLOWED_DIRS)
+        self.base_case = case
+        self.case = case
+        self.problem = None
+        if self.telemetry_bytes is not None:
+            try:
+                self._parse_telemetry(case)
+            except InputError as e:
+                self.telemetry = None
+                what = TELEMETRY_KINDS.get(method, "its telemetry")
+                raise InputError(f"method {method} needs {what}; the loaded file is not one ({e.message})",
+                                 self.telemetry_name) from None
+
+    def apply_tle(self, text):
+        """Replace the orbit by a pasted two- or three-line element set."""
+        lines = [s for s in str(text).splitlines() if s.strip()]
+        doc = case_to_dict(self.base_case)
+        doc["orbit"] = {"tle": lines}
+        self._set_base(case_from_dict(doc, source="pasted TLE", base_dir=self.base_case.base_dir,
+                                     allowed_dirs=ALLOWED_DIRS))
+
+    def _set_base(self, case):
+        self._require_idle()
+        self.base_case = case
+        self.case = case
+        self.problem = None
+
+    def _check_size(self, data, source):
+        if len(data) > self.max_upload_bytes:
+            raise InputError(f"the file is {len(data) / 2**20:.1f} MB; the upload limit is "
+                             f"{self.max_upload_bytes / 2**20:.0f} MB (set WORKBENCH_MAX_UPLOAD_MB)",
+                             source)
+
+    def load_telemetry(self, data, filename="upload.csv"):
+        """Read an uploaded telemetry CSV (bytes) with the case's columns."""
+        self._require_idle()
+        if data is None or len(data) == 0:
+            raise InputError("the uploaded file is empty", filename, "row 1")
+        self._check_size(data, filename)
+        old = self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded
+        self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = bytes(data), filename, True
+        try:
+            self._parse_telemetry()
+        except InputError:
+            self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = old
+            raise
+        self.problem = None
+
+    def _parse_telemetry(self, case=None):
+        self.telemetry = self._read_telemetry(self.telemetry_bytes, self.telemetry_name, case or self.case)
+
+    @staticmethod
+    def _read_telemetry(data, name, case):
+        """Telemetry (method S), a BIRDS export (``[telemetry].format = "birds"``)
+        or tracked-satellite log (method G) from bytes."""
+        if case.telemetry_format == "birds":
+            return read_birds_csv(io.BytesIO(data), panels=case.panel_columns, source=name)
+        if method_of(case).name == "gnss":
+            epoch = case.start
+            if epoch is None:
+                epoch = read_gnss_log(io.BytesIO(data), time_column=case.time_column, source=name).epoch
+            known = load_constellations(case.constellations, epoch).ids
+            return read_gnss_log(io.BytesIO(data), time_column=case.time_column, epoch=case.start,
+                                 known_ids=known, source=name)
+        return read_telemetry_csv(io.BytesIO(data), case.panel_columns, time_column=case.time_column,
+                                  epoch=case.start, source=name, **current_limits(case))
+
+    # ---------------------------------------------------------------- tables
+
+    def method(self, case=None):
+        """The registered method of the case (:func:`workbench.methods.method_of`)."""
+        return method_of(case or self.case)
+
+    def model_parameters(self, case=None):
+        """Name -> Parameter as the case's model uses them: the case's own, or
+        the free tumbler's (:func:`workbench.methods.model_parameters`: psi
+        fixed at 0, no p or k_a)."""
+        case = case or self.case
+        if is_tumbler(case):
+            return methods.model_parameters(case)
+        return case.parameters
+
+    def free_names(self, case=None):
+        """The parameters the fit estimates (of :meth:`model_parameters`)."""
+        return [n for n, p in self.model_parameters(case).items() if not p.fixed]
+
+    def parameter_frame(self, case=None):
+        """The parameter table in the case file's units."""
+        params = self.model_parameters(case)
+        rows = []
+        for n in PARAMETER_ORDER:
+            unit, f, (dlo, dhi) = PARAMETERS[n].unit, PARAMETERS[n].to_si, PARAMETERS[n].bounds
+            p = params.get(n)
+            if p is None:
+                continue
+            est = not p.fixed
+            lo, hi = (p.bounds[0] / f, p.bounds[1] / f) if est else (dlo, dhi)
+            rows.append({"parameter": n, "estimate": est,
+                         "value": float("nan") if est else p.value / f,
+                         "lower": lo, "upper": hi, "unit": unit})
+        return pd.DataFrame(rows, columns=["parameter", "estimate", "value", "lower", "upper", "unit"])
+
+    def panel_frame(self, case=None):
+        """Panel normals (body axes), telemetry columns and Imax."""
+        case = case or self.case
+        return pd.DataFrame({"column": list(case.panel_columns),
+                             "nx": case.panels[:, 0], "ny": case.panels[:, 1], "nz": case.panels[:, 2],
+                             "Imax_A": np.asarray(case.imax_a, dtype=float)})
+
+    def de_settings(self, case=None):
+        """``[de]``; for the free tumbler :data:`TUMBLER_DE_KEYS` come from ``[tumbler]``."""
+        case = case or self.case
+        de = dataclasses.asdict(case.de)
+        if is_tumbler(case):
+            t = settings_from_case(case)
+            de.update({k: getattr(t, k) for k in TUMBLER_DE_KEYS})
+        return de
+
+    def model_settings(self, case=None):
+        c = case or self.case
+        return {"albedo": c.albedo, "albedo_profile": c.albedo_profile, "shadow": c.shadow,
+                "torques": list(c.torques)}
+
+    def arc_settings(self, case=None):
+        c = case or self.case
+        return {"duration_s": c.duration_s, "step_s": c.step_s, "max_gap_s": c.max_gap_s}
+
+    # ---------------------------------------------------------------- edits
+
+    def apply(self, parameters=None, panels=None, de=None, model=None, arc=None):
+        """The loaded case with the user's edits, validated like a case file.
+
+        Parameters
+        ----------
+        parameters : DataFrame, optional
+            As :meth:`parameter_frame` (case units).
+        panels : DataFrame, optional
+            As :meth:`panel_frame`.
+        de, model, arc : dict, optional
+            As :meth:`de_settings`, :meth:`model_settings`, :meth:`arc_settings`.
+
+        Returns
+        -------
+        workbench.io.case.Case
+            Also stored as ``self.case``.
+        """
+        self._require_idle()
+        doc = case_to_dict(self.base_case)
+        if parameters is not None:
+            doc["parameters"] = self._parameter_table(parameters)
+        if panels is not None:
+            sc = doc["spacecraft"]
+            sc["panels"] = [[number(r.nx), number(r.ny), number(r.nz)] for r in panels.itertuples()]
+            sc["imax_a"] = [number(v) for v in panels["Imax_A"]]
+            sc["panel_columns"] = [str(c).strip() for c in panels["column"]]
+        if de:
+            de = dict(de)
+            if is_tumbler(self.base_case):
+                doc.setdefault("tumbler", {}).update({k: de.pop(k) for k in TUMBLER_DE_KEYS if k in de})
+            doc["de"].update(de)
+        if model:
+            doc["model"].update(model)
+        if arc:
+            for k in ("duration_s", "step_s"):
+                if arc.get(k) is not None:
+                    doc["case"][k] = number(arc[k])
+            if arc.get("max_gap_s") is not None:
+                doc["telemetry"]["max_gap_s"] = number(arc["max_gap_s"])
+        if self.telemetry_uploaded and self.telemetry_name:
+            # the TOML download then names the uploaded file (placed beside it)
+            doc["telemetry"]["file"] = self.telemetry_name
+        case = case_from_dict(doc, source="settings", base_dir=self.base_case.base_dir,
+                              allowed_dirs=ALLOWED_DIRS)
+        self.model_parameters(case)     # the free tumbler's own checks (psi fixed, [tumbler])
+        columns_changed = list(case.panel_columns) != list(self.case.panel_columns) or \
+            case.time_column != self.case.time_column
+        self.case = case
+        self.problem = None
+        if columns_changed and self.telemetry_bytes is not None:
+            self.telemetry = None
+            self._parse_telemetry(case)
+        return case
+
+    @staticmethod
+    def _parameter_table(parameters):
+        """``[parameters]`` of a case TOML from the parameter table (case units)."""
+        ptab = {}
+        for _, row in parameters.iterrows():
+            name = str(row["parameter"])
+            if bool(row["estimate"]):
+                ptab[name] = {"bounds": [number(row["lower"]), number(row["upper"])]}
+            else:
+                ptab[name] = {"value": number(row["value"])}
+        return ptab
+
+    # ---------------------------------------------------------------- data
+
+    def prepare(self):
+        """Build (and keep) the problem: smoothed series and the arc (the free
+        tumbler: its ``(Session, ArcProblem)``)."""
+        if self.telemetry is None:
+            raise InputError("no telemetry loaded: upload a telemetry CSV", "telemetry")
+        self.problem = methods.build_problem(self.case, _with_normals(self.case, self.telemetry))
+        return self.problem
+
+    def telemetry_frame(self):
+        """The telemetry as read: UTC time and the currents (A), or the tracked ids."""
+        tel = self.telemetry
+        if not hasattr(tel, "currents"):
+            return pd.DataFrame({"time (UTC)": pd.Series(tel.utc()).dt.strftime("%Y-%m-%d %H:%M:%S"),
+                                 "n tracked": [len(r) for r in tel.tracked],
+                                 "tracked": [" ".join(r) for r in tel.tracked]})
+        df = pd.DataFrame(tel.currents, columns=list(tel.columns))
+        df.insert(0, "time (UTC)", pd.Series(tel.utc()).dt.strftime("%Y-%m-%d %H:%M:%S"))
+        return df
+
+    def telemetry_summary(self):
+        if self.telemetry is None:
+            return "no telemetry loaded"
+        tel = self.telemetry
+        t0 = tel.epoch.strftime("%Y-%m-%d %H:%M:%S")
+        span = (tel.t_s[-1] - tel.t_s[0]) / 60.0
+        if not hasattr(tel, "currents"):
+            n = sum(len(r) for r in tel.tracked) / len(tel.tracked)
+            return (f"{tel.source}: {len(tel.t_s)} epochs, {len(tel.ids())} satellites, "
+                    f"{n:.1f} tracked on average, from {t0} UTC over {span:.1f} min")
+        return (f"{tel.source}: {len(tel.t_s)} samples x {len(tel.columns)} panels, "
+                f"from {t0} UTC over {span:.1f} min")
+
+    def telemetry_size(self):
+        """How much telemetry there is, in words (for the status line)."""
+        tel = self.telemetry
+        if not hasattr(tel, "currents"):
+            return f"{len(tel.t_s)} epochs of tracked GNSS satellites"
+        return f"{len(tel.t_s)} samples x {len(tel.columns)} panels"
+
+    # ---------------------------------------------------------------- the run
+
+    def _require_idle(self):
+        if self.running:
+            raise InputError("a fit is running: press Stop first", "session")
+
+    def _reset_buffer(self):
+        with self._lock:
+            self._history = []
+            self._progress = None
+            self._model = None
+            self._new_problem = None
+            self._finished = False
+            self._generation = 0
+            self._last_model_t = 0.0
+
+    def start(self, notify=None):
+        """Start the fit in a daemon worker thread.
+
+        Parameters
+        ----------
+        notify : callable, optional
+            Called (from the worker thread) after each progress report and at
+            the end; it must only schedule work, never touch the page.
+        """
+        self._require_idle()
+        if self.telemetry is None:
+            raise InputError("no telemetry loaded: upload a telemetry CSV or pick a bundled case",
+                             "telemetry")
+        if not self.free_names():
+            raise InputError("every parameter is fixed: tick 'estimate' for at least one",
+                             "parameter table")
+        self._reset_buffer()
+        self.result = None
+        self.error = ""
+        self.status = "running"
+        self.run_case = self.case
+        # the free tumbler reports once per continuation stage (one entry of its history each)
+        self.per_stage_progress = is_tumbler(self.case)
+        return self.launch(self._fit, self.case, self.telemetry, notify=notify)
+
+    def _fit(self, case, telemetry, cancel):
+        telemetry = _with_normals(case, telemetry)
+        problem = methods.build_problem(case, telemetry)
+        with self._lock:
+            self._new_problem = problem
+        self.problem = problem
+        self.ping()
+        if is_tumbler(case):
+            # the free tumbler builds its own problem from the telemetry
+            return methods.reconstruct(case, telemetry, on_generation=self._on_generation, cancel=cancel)
+        return methods.reconstruct(case, on_generation=self._on_generation, cancel=cancel, problem=problem)
+
+    def on_result(self, result):
+        self.result = result
+        self.status = "cancelled" if result.cancelled else "done"
+
+    def on_error(self, message):
+        self.error = message
+        self.status = "error"
+
+    def on_end(self):
+        with self._lock:
+            self._finished = True
+
+    def _on_generation(self, p):
+        model = None
+        now = time.monotonic()
+        problem = self.problem
+        if now - self._last_model_t >= MODEL_INTERVAL_S and problem is not None and p.best and \
+                getattr(problem, "objective_kind", None) is None:      # method S only
+            self._last_model_t = now
+            try:
+                x = problem.pmap.vector(p.best)
+                model = problem.grid_currents(x[None, :])[0]
+            except Exception:  # noqa: BLE001 - the live plot is optional
+                log.exception("live model currents failed")
+        with self._lock:
+            if p.stage == "de" or self.per_stage_progress:
+                self._generation += 1
+                self._history.append((self._generation, float(p.best_J)))
+            self._progress = p
+            if model is not None:
+                self._model = model
+        self.ping()
+
+    def drain(self):
+        """Everything new since the last call (thread-safe)."""
+        with self._lock:
+            snap = Snapshot(history=self._history, progress=self._progress, model=self._model,
+                            problem=self._new_problem, finished=self._finished,
+                            status=self.status, error=self.error, result=self.result)
+            self._history = []
+            self._model = None
+            self._new_problem = None
+            self._finished = False
+        return snap
+
+    # ---------------------------------------------------------------- downloads
+
+    def result_json(self):
+        doc = self.result.to_json()      # already plain JSON (non-finite -> null)
+        return json.dumps(doc, indent=1, allow_nan=False) + "\n"
+
+    def history_csv(self):
+        return self.result.history_frame().to_csv(index=False)
+
+    def case_toml(self):
+        case = self.run_case or self.case
+        head = [f"# Case written by the workbench app for '{case.name}'.",
+                "# Reproduce the run with:  workbench reconstruct case.toml"]
+        if case.telemetry_file is not None:
+            head.append(f"# (the telemetry file {Path(case.telemetry_file).name} must lie beside this file)")
+        return "\n".join(head) + "\n\n" + dump_case(case)

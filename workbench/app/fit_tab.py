@@ -1,0 +1,111 @@
+"""The Fit (live) tab: progress line, convergence plot, current best and live model."""
+
+import html
+
+import panel as pn
+from bokeh.models import ColumnDataSource
+
+from workbench.app.panes import best_html
+from workbench.viz.figures import convergence_figure, live_fit_data, live_fit_figure
+
+
+class LiveFitTab(pn.viewable.Viewer):
+    """What a running fit shows: the page applies each drained
+    :class:`~workbench.app.fit_session.Snapshot` with :meth:`show_progress`."""
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self.progress = pn.pane.Markdown("Press **▶ Run fit** in the sidebar to start.",
+                                         sizing_mode="stretch_width", styles={"font-size": "15px"})
+        self.stream_info = pn.pane.Str("", styles={"font-size": "12px", "color": "#555"},
+                                       css_classes=["wb-readout"])
+        # named so a browser test can read its length (Bokeh.documents[0].get_model_by_name)
+        self.conv_source = ColumnDataSource({"generation": [], "J": []}, name="wb-convergence")
+        self.best_table = pn.pane.HTML("", sizing_mode="stretch_width")
+        self.live_pane = pn.Column(sizing_mode="stretch_width")
+        self.n_stream_updates = 0
+        self.live_problem = None   # the running fit's problem (method S: drawn live)
+        self._live_source = None
+        self._reset_pending = False
+        conv = convergence_figure(source=self.conv_source, width=750, height=250)
+        conv.sizing_mode = "stretch_width"
+        self.conv_fig = conv
+        self._layout = pn.Column(
+            self.progress, self.stream_info, pn.pane.Bokeh(conv, sizing_mode="stretch_width"),
+            pn.Row(pn.Column(pn.pane.Markdown("#### Current best parameters"), self.best_table, width=230),
+                   pn.Column(pn.pane.Markdown("#### Model (current best) vs measured"),
+                             self.live_pane, sizing_mode="stretch_width"),
+                   sizing_mode="stretch_width"),
+            sizing_mode="stretch_width")
+
+    def __panel__(self):
+        return self._layout
+
+    def begin(self, loop):
+        """A new run: clear the tab (the plot's data on the session's ``loop``)."""
+        self._reset_pending = True
+        loop.schedule(self._reset_convergence)
+        self.n_stream_updates = 0
+        self.best_table.object = ""
+        self.live_pane.objects = []
+        self._live_source = None
+        self.live_problem = None
+
+    def started(self, per_stage):
+        """The run is on; ``per_stage``: one convergence point per continuation stage."""
+        self.conv_fig.title.text = ("convergence: J at the end of each continuation stage" if per_stage
+                                    else "convergence: best J per generation")
+        self.conv_fig.xaxis.axis_label = "stage" if per_stage else "generation"
+        self.progress.object = "Preparing the arc (orbit, Sun, field, albedo) ..."
+        self.stream_info.object = ""
+
+    def _reset_convergence(self):
+        if self._reset_pending:
+            self.conv_source.data = {"generation": [], "J": []}
+            self._reset_pending = False
+
+    def show_progress(self, snap, per_stage, free_names):
+        """Apply one snapshot: the problem, the streamed J, the live model and the status line."""
+        self._reset_convergence()
+        if snap.problem is not None:
+            self.live_problem = snap.problem
+            self.progress.object = "Differential evolution running ..."
+        pr = self.live_problem
+        if snap.model is not None and self._live_source is None and pr is not None:
+            fig, self._live_source = live_fit_figure(pr.samples.t, pr.y_raw, pr.case.panel_columns,
+                                                     pr.arc.t, snap.model, imax_a=pr.case.imax_a,
+                                                     width=520, height=330)
+            self.live_pane.objects = [pn.pane.Bokeh(fig)]
+        if snap.history:
+            g, J = zip(*snap.history, strict=True)
+            self.conv_source.stream({"generation": list(g), "J": list(J)})
+            self.n_stream_updates += 1
+        if snap.model is not None and self._live_source is not None:
+            self._live_source.data = live_fit_data(pr.arc.t, snap.model)
+        p = snap.progress
+        if p is not None:
+            stage = {"de": "differential evolution"}.get(p.stage, p.stage)
+            step = f"generation **{p.generation}**"
+            if per_stage:
+                step, stage = f"stage **{p.generation}**", f"arc continuation, {stage}"
+            self.progress.object = (
+                f"**Run {p.restart + 1}** · {step} · best J = **{p.best_J:.5g} A²** · "
+                f"**{p.evals_per_s:,.0f}** evaluations/s · elapsed **{p.elapsed_s:.1f} s** · {stage}")
+            self.best_table.object = best_html(p.best, free_names)
+        n = len(self.conv_source.data["generation"])
+        self.stream_info.object = f"convergence plot: {n} points, {self.n_stream_updates} updates"
+
+    def stopping(self):
+        self.progress.object = "Stopping: finishing with the best solution so far ..."
+
+    def failed(self, error):
+        self.progress.object = f"**The run failed.** {html.escape(error)}"
+
+    def finished(self, r, stop_latency_s):
+        """The run's end in the status line (the result itself goes to the Result tab)."""
+        stop = ""
+        if r.cancelled and stop_latency_s is not None:
+            stop = f" (ended {stop_latency_s:.2f} s after Stop)"
+        self.progress.object = (f"**{'Stopped' if r.cancelled else 'Finished'}** after {r.generations} "
+                                f"generations, {r.evaluations:,} evaluations, {r.wall_s:.1f} s{stop}: "
+                                f"{html.escape(r.message)}. See the **Result** tab.")

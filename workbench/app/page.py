@@ -1,0 +1,359 @@
+"""The page of one browser session: the sidebar cards and the tabs, wired.
+
+:class:`ReconApp` (a Panel ``Viewer``) owns one
+:class:`~workbench.app.fit_session.FitSession` and the components of the
+page, and connects them through their public methods: a load action or a
+settings edit goes to the session, the session's state to the cards and
+tabs. The worker's progress is applied to the page on the session's event
+loop (:class:`~workbench.app.session_loop.SessionLoop`): Bokeh models are
+never touched from the worker thread.
+"""
+
+import html
+import logging
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import panel as pn
+
+from workbench.app.campaign_tab import CampaignTab
+from workbench.app.case_card import CaseCard
+from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, bundled_cases
+from workbench.app.data_tab import DataTab
+from workbench.app.fit_session import FitSession
+from workbench.app.fit_tab import LiveFitTab
+from workbench.app.result_tab import ResultTab
+from workbench.app.serving import (
+    app_logger,
+    memory_figures,
+    register_session,
+    release_memory,
+    warn_if_allocator_untuned,
+)
+from workbench.app.session_loop import SessionLoop
+from workbench.app.settings import FitSettings
+from workbench.app.settings_cards import FitSettingsCard, ModelCard, PanelsCard, ParametersCard
+from workbench.app.view3d_tab import View3DTab
+from workbench.core.errors import InputError
+
+log = app_logger()      # WORKBENCH_LOG_LEVEL=info: session counts and memory on stderr
+
+TITLE = "Attitude reconstruction workbench"
+
+#: What the free-tumbler model takes from the sidebar (shown with such a case).
+TUMBLER_NOTE = ("**Free-tumbler model** (`frame = \"inertial-sun\"`): the Sun fixed in inertial space, "
+                "torque-free motion, psi fixed at 0; the arc is the case's `[telemetry].window_s`. Of the fit "
+                "settings only population, max generations, patience, restarts and seed apply (to each "
+                "continuation stage); albedo model *none* switches the albedo term off; the orbit, shadow, "
+                "torques and arc settings are not used.")
+
+#: The widgets of the cards and tabs a test or script reaches through the page, by component.
+WIDGETS = {
+    "case_card": ("w_case", "w_telemetry", "w_method", "telemetry_info", "w_toml_file", "w_toml_text",
+                  "w_toml_apply", "w_tle_text", "w_tle_apply"),
+    "params_card": ("w_params",),
+    "de_card": ("w_population", "w_max_gen", "w_min_gen", "w_patience", "w_F", "w_cr", "w_tol", "w_restarts",
+                "w_seed", "w_strategy", "w_polish"),
+    "model_card": ("w_albedo", "w_profile", "w_shadow", "w_torques", "w_duration", "w_step", "w_gap"),
+    "panels_card": ("w_panels",),
+    "fit_tab": ("progress", "stream_info", "conv_source", "conv_fig", "best_table", "live_pane"),
+    "data_tab": ("data_info", "data_table", "data_plots"),
+    "result_tab": ("result_pane", "w_dl_json", "w_dl_csv", "w_dl_toml"),
+    "view3d": ("w_time", "w_source3d", "time_info", "view_frame"),
+}
+
+
+class ReconApp(pn.viewable.Viewer):
+    """The app of one browser session (build one per session)."""
+
+    def __init__(self, case_name=DEFAULT_CASE, data_dir=DATA, **params):
+        super().__init__(**params)
+        self.session = FitSession()
+        self.data_dir = Path(data_dir)
+        self.loop = SessionLoop.of_current_session()
+        self._flush_scheduled = False
+        self._last_flush = 0.0
+        self._flush_lock = threading.Lock()
+        self.settings = FitSettings(on_edit=self._on_settings_edit)
+        self._build_components()
+        self._build_layout()
+        if case_name in bundled_cases(self.data_dir):
+            self.guard(lambda: self._load(lambda: self.session.load_bundled(case_name, self.data_dir)))
+            self.w_case.value = case_name
+        if self.loop.served:
+            fit, campaign = self.session, self.campaign.session
+            # stop a running fit or campaign, then give its memory back
+            pn.state.on_session_destroyed(lambda ctx: (fit.stop(), campaign.stop(), release_memory()))
+            self.guard(self._start_view3d)
+
+    # ---------------------------------------------------------------- parts
+
+    def _build_components(self):
+        s = self.settings
+        self.case_card = CaseCard(self.session, list(bundled_cases(self.data_dir)), self._on_load, self.data_dir)
+        self.params_card = ParametersCard(s.bounds)
+        self.de_card = FitSettingsCard(s.de)
+        self.model_card = ModelCard(s.model, s.arc)
+        self.panels_card = PanelsCard(s.panels)
+        self.fit_tab = LiveFitTab()
+        self.data_tab = DataTab()
+        self.result_tab = ResultTab(self.session)
+        self.view3d = View3DTab(self.guard)
+        self.campaign = CampaignTab(lambda: self.session.case, self.guard, self.show_error, self.loop)
+        for part, names in WIDGETS.items():
+            for name in names:
+                setattr(self, name, getattr(getattr(self, part), name))
+        self.w_run = pn.widgets.Button(label="▶ Run fit", color="primary", width=170, height=42)
+        self.w_stop = pn.widgets.Button(label="■ Stop", color="danger", width=170, height=42, disabled=True)
+        self.status = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10))
+        self.frame_note = pn.pane.Alert(TUMBLER_NOTE, alert_type="info", visible=False,
+                                        sizing_mode="stretch_width", styles={"font-size": "12px"})
+        self.alert = pn.pane.Alert("", alert_type="danger", visible=False, sizing_mode="stretch_width")
+        self.w_dismiss = pn.widgets.Button(label="dismiss", color="light", width=80, visible=False)
+        self.w_run.on_click(lambda e: self.guard(self._on_run))
+        self.w_stop.on_click(lambda e: self._on_stop())
+        self.w_dismiss.on_click(lambda e: self._clear_error())
+        self._inputs = [w for card in (self.de_card, self.model_card, self.case_card, self.params_card,
+                                       self.panels_card) for w in card.inputs()]
+
+    def _build_layout(self):
+        self.sidebar = pn.Column(
+            pn.Row(self.w_run, self.w_stop), self.status, self.frame_note,
+            self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card,
+            sizing_mode="stretch_width")
+        self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
+                            ("3-D view", self.view3d), ("Campaign", self.campaign), dynamic=False,
+                            sizing_mode="stretch_width")
+        # scrolls itself, so a tab switch can also scroll back to the top
+        self.main = pn.Column(pn.Row(self.alert, self.w_dismiss, sizing_mode="stretch_width"), self.tabs,
+                              sizing_mode="stretch_both", scroll=True)
+
+    def template(self):
+        return pn.template.FastListTemplate(
+            title=TITLE, sidebar=[self.sidebar], main=[self.main],
+            sidebar_width=430, accent="#1f5f99", header_background="#1f5f99", theme_toggle=False)
+
+    def __panel__(self):
+        return pn.Row(pn.Column(self.sidebar, width=430), self.main)
+
+    @property
+    def n_stream_updates(self):
+        """How many times the convergence plot was streamed to in this run."""
+        return self.fit_tab.n_stream_updates
+
+    # the 3-D view's state, as tests and scripts have read and set it on the page
+    @property
+    def _view3d(self):
+        return self.view3d.view
+
+    @_view3d.setter
+    def _view3d(self, view):
+        self.view3d.view = view
+
+    @property
+    def _t3d(self):
+        return self.view3d.times
+
+    @property
+    def _spans(self):
+        return self.view3d.spans
+
+    # ---------------------------------------------------------------- errors
+
+    def guard(self, fn):
+        """Run a UI action; show an input error instead of raising. True when it succeeded."""
+        try:
+            fn()
+            return True
+        except InputError as e:
+            self.show_error(str(e))
+        except Exception as e:  # noqa: BLE001 - keep the session alive
+            log.error("action failed:\n%s", traceback.format_exc())
+            self.show_error(f"internal error: {type(e).__name__}: {e}")
+        return False
+
+    def show_error(self, text):
+        self.alert.object = f"**Problem:** {html.escape(text)}"
+        self.alert.visible = True
+        self.w_dismiss.visible = True
+        if self.loop.served and pn.state.notifications is not None:
+            pn.state.notifications.error(text, duration=8000)
+
+    def _clear_error(self):
+        self.alert.visible = False
+        self.w_dismiss.visible = False
+        self.alert.object = ""
+
+    # ---------------------------------------------------------------- loading and editing
+
+    def _on_load(self, action):
+        self.guard(lambda: self._load(action))
+
+    def _load(self, action):
+        """A load action, then show the session's state in every card and the Data tab."""
+        try:
+            action()
+        except Exception:
+            # the cards must show the session's state even after an error (a
+            # half-done method switch), or a later edit writes stale values back
+            self._show_session()
+            raise
+        self._clear_error()
+        self._show_session()
+
+    def _show_session(self):
+        s = self.session
+        self.settings.show(s)
+        self.case_card.show(s)
+        self.frame_note.visible = s.method().name == "tumbler"
+        self.campaign.show_case(s.case)
+        self.data_tab.show(s)
+        self.set_status()
+
+    def _on_settings_edit(self, changed):
+        """A setting changed in the sidebar: apply them all to the session."""
+        if self.session.base_case is None:
+            return False
+        if changed and not self.guard(lambda: self.session.apply(**self.settings.values())):
+            return False
+        self._clear_error()
+        self.set_status()
+        return True
+
+    def set_status(self):
+        s = self.session
+        name = s.case.name if s.case else "no case"
+        if s.status == "running":
+            text = f"**Fitting** {html.escape(name)} ... (press Stop to end it with the best so far)"
+        elif s.telemetry is None:
+            text = f"Case **{html.escape(name)}** loaded; **no telemetry**: upload a CSV under *1 · Load*."
+        else:
+            text = (f"Case **{html.escape(name)}**, telemetry **{html.escape(str(s.telemetry_name))}** "
+                    f"({s.telemetry_size()}), {len(s.free_names())} free parameters. Ready: press **Run fit**.")
+            if s.status in ("done", "cancelled") and s.result is not None:
+                text = (f"{'Stopped' if s.status == 'cancelled' else 'Finished'} in {s.result.wall_s:.1f} s: "
+                        f"see the **Result** tab. " + text)
+        self.status.object = text
+        self.case_card.show_telemetry(s)
+
+    # ---------------------------------------------------------------- running
+
+    def _on_run(self):
+        self._clear_error()
+        self.session.apply(**self.settings.values())
+        self.settings.mark_applied()
+        # Bokeh models are only changed on the session's loop (document locked)
+        self.fit_tab.begin(self.loop)
+        self.session.start(notify=self._notify)
+        self.fit_tab.started(self.session.per_stage_progress)
+        self._set_running(True)
+        self.set_status()
+        self._show_tab(1)
+
+    def _on_stop(self):
+        self.session.stop()
+        self.w_stop.disabled = True
+        self.fit_tab.stopping()
+
+    def _show_tab(self, index):
+        self.tabs.active = index
+        # a changed value is needed for the page to scroll (it keeps no record of the user's scrolling)
+        self.main.scroll_position = 1
+        self.main.scroll_position = 0
+
+    def _set_running(self, running):
+        """Run/Stop buttons; the inputs are locked while a fit runs."""
+        self.w_run.disabled = running
+        self.w_stop.disabled = not running
+        for w in self._inputs:
+            w.disabled = running
+
+    def _notify(self):
+        """Called from the worker thread: schedule a page update, nothing else."""
+        with self._flush_lock:
+            if self._flush_scheduled:
+                return
+            self._flush_scheduled = True
+        self.loop.schedule(self._flush)
+
+    def _flush(self):
+        """Apply the worker's progress to the page (runs on the session's loop)."""
+        now = time.monotonic()
+        wait = FLUSH_INTERVAL_S - (now - self._last_flush)
+        if wait > 0 and self.loop.served:
+            self.loop.later(self._flush, wait)
+            return
+        with self._flush_lock:
+            self._flush_scheduled = False
+        self._last_flush = now
+        snap = self.session.drain()
+        try:
+            self._apply_snapshot(snap)
+        except Exception as e:  # noqa: BLE001 - a display problem must not end the session
+            log.error("page update failed:\n%s", traceback.format_exc())
+            self.show_error(f"display error: {type(e).__name__}: {e}")
+            if snap.finished:
+                self._set_running(False)
+
+    def _apply_snapshot(self, snap):
+        s = self.session
+        self.fit_tab.show_progress(snap, s.per_stage_progress, s.free_names(s.run_case))
+        if snap.model is not None and snap.progress is not None:
+            try:
+                self._live_view3d(snap.progress.best)
+            except Exception:  # noqa: BLE001 - the 3-D view is optional
+                log.exception("live 3-D update failed")
+        if snap.finished:
+            self._finish(snap)
+
+    def _live_view3d(self, best):
+        """The current best candidate's attitude in the 3-D view (mid-fit)."""
+        self.view3d.show_live(self.fit_tab.live_problem, best)
+
+    def _finish(self, snap):
+        self._set_running(False)
+        if snap.status == "error":
+            self.fit_tab.failed(snap.error)
+            self.show_error(snap.error)
+        else:
+            r = snap.result
+            self.fit_tab.finished(r, self.session.stop_latency_s)
+            # the (large) result goes out in a later message, so this text shows at once
+            self.loop.schedule(lambda: self.guard(lambda: self._show_result_tab(r)))
+        self.set_status()
+
+    def _show_result_tab(self, r):
+        self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r))
+        self._show_tab(2)
+
+    def _time_figures(self, figs, r):
+        """The Result plots that get a time cursor; the 3-D view shows ``r``."""
+        self.view3d.set_time_cursor(figs)
+        try:
+            # a result that is not drawn from an orbit arc gives its own scene
+            self.view3d.set_data(r)
+        except Exception:  # noqa: BLE001 - the 3-D view is optional
+            log.exception("3-D view update failed")
+
+    # ---------------------------------------------------------------- 3-D view
+
+    def _start_view3d(self):
+        view = self.view3d.start(self.loop.request_host())
+        pn.state.on_session_destroyed(lambda ctx: view.close())
+
+
+def build_page():
+    """The page of one session (called by ``panel serve`` per session)."""
+    pn.extension("tabulator", notifications=True)
+    release_memory()        # what closed sessions left behind
+    warn_if_allocator_untuned(log)
+    app = ReconApp()
+    n = register_session(app)
+    if log.isEnabledFor(logging.INFO):
+        mem = memory_figures()
+        log.info("new session: %d app sessions alive; memory: RSS %.1f MB, malloc used %.1f MB, "
+                 "malloc free %.1f MB, Python blocks %d, traced %.2f MB", n, mem["rss_mb"],
+                 mem["malloc_used_mb"], mem["malloc_free_mb"], mem["python_blocks"], mem["traced_mb"])
+    return app.template()

@@ -1,0 +1,65 @@
+"""Small pieces of page shared by the tabs: figure grids, keys, tables."""
+
+import html
+
+import panel as pn
+
+from workbench.io.case import PARAMETERS
+
+#: The key of the per-panel figures (their legends would hide the data).
+FIG_KEY = ("Black dots: measured samples · grey line: smoothed series (what the fit sees) · "
+           "coloured line: model")
+
+
+def si_to_case(name, v):
+    """A parameter value in SI as in the case file's unit."""
+    return v / PARAMETERS[name].to_si
+
+
+def grid(figs, ncols=2):
+    """Figures in a Panel grid (a Bokeh gridplot built in a hidden tab renders empty)."""
+    return pn.GridBox(*[pn.pane.Bokeh(f) for f in figs], ncols=ncols)
+
+
+def hide_legends(figs):
+    for f in figs:
+        for legend in f.legend:
+            legend.visible = False
+
+
+def panel_scales_html(panels):
+    """The free tumbler's per-panel scale factors and offsets (``to_json()["panels"]``)."""
+    def ma(v):
+        return "" if v is None else f"{1e3 * v:.1f}"
+    rows = "".join(
+        f"<tr><td>{html.escape(c)}</td><td style='text-align:right'>{ma(p.get('imax_a'))}</td>"
+        f"<td style='text-align:right'>{ma(p.get('sigma_imax_a'))}</td>"
+        f"<td style='text-align:right'>{ma(p.get('offset_a'))}</td><td>{'dead' if p.get('dead') else ''}</td></tr>"
+        for c, p in panels.items())
+    return ("<p style='margin-top:0'>Per-panel peak currents (scale factors, solved with each candidate) "
+            "and zero offsets, mA:</p><table style='border-collapse:collapse' border='1' cellpadding='4'>"
+            f"<tr><th>panel</th><th>imax</th><th>1-sigma</th><th>offset</th><th></th></tr>{rows}</table>")
+
+
+def truth_html(truth):
+    """The case's ``[truth]`` table (synthetic data), case-file units."""
+    rows = "".join(f"<tr><td>{html.escape(n)}</td><td style='text-align:right'>"
+                   f"{si_to_case(n, v):.6g}</td><td>{html.escape(PARAMETERS[n].unit)}</td></tr>"
+                   for n, v in truth.items())
+    return ("<p style='margin-top:0'>The case's <b>[truth]</b> (synthetic data):</p>"
+            "<table style='border-collapse:collapse' border='1' cellpadding='4'>"
+            f"<tr><th>parameter</th><th>truth</th><th>unit</th></tr>{rows}</table>")
+
+
+def best_html(best, names):
+    """The current best candidate's free parameters ``names`` (case units)."""
+    rows = []
+    for n in [n for n in names if n in best]:
+        v = si_to_case(n, best[n])
+        rows.append(f"<tr><td>{n}</td><td style='text-align:right'>{v:.5g}</td>"
+                    f"<td>{html.escape(PARAMETERS[n].unit)}</td></tr>")
+    if not rows:
+        return ("<p style='font-size:13px'>Each continuation stage reports its J only: the parameters "
+                "come with the result.</p>")
+    return ("<table style='border-collapse:collapse;font-size:13px' cellpadding='3'>"
+            "<tr><th>parameter</th><th>value</th><th>unit</th></tr>" + "".join(rows) + "</table>")
