@@ -294,6 +294,26 @@ def test_two_sessions_draw_into_their_own_client_scenes(server, result):
         b.close()
 
 
+def test_viser_contract_live_connection_request_path(server):
+    # the one private access to viser (scene.websocket_request_path, pinned in
+    # pyproject.toml): each client's websocket request path, which carries the
+    # session token of the URL it connected by
+    view = viz3d.SessionView(server)
+    ws = _connect(view)
+    try:
+        def ours():
+            return [c for c in server.get_clients().values()
+                    if f"{viz3d.TOKEN_PARAM}={view.token}" in (viz3d.websocket_request_path(server, c) or "")]
+        assert _wait(lambda: len(ours()) == 1)
+        (client,) = ours()
+        assert viz3d.client_token(server, client) == view.token
+        assert _wait(lambda: client.client_id in view.scenes)
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
 def test_app_wiring_live_best_result_and_time_player(server):
     # truth: the Result the app's own fit returns (its q at each grid time) and
     # the plots' time axis in minutes; the app is not served, so its scene is

@@ -606,6 +606,22 @@ def export_html(result, path=None, source="model", n_frames=120, frame_s=0.1):
 TOKEN_PARAM = "s"  # noqa: S105 - a query-parameter name, not a secret
 
 
+def websocket_request_path(server, client):
+    """The path (with query) of the websocket request a viser client connected
+    with, or None.
+
+    viser has no public API for it: this reads the server's live connection
+    (``ViserServer._websock_server._live_connections[client_id].request``, a
+    ``websockets`` ``ServerConnection``), the one private access to viser in
+    the workbench. The viser versions it works with are pinned in
+    ``pyproject.toml``; ``tests/test_viz3d.py``
+    (``test_viser_contract_live_connection_request_path``) guards it.
+    """
+    conn = server._websock_server._live_connections.get(client.client_id)
+    request = getattr(conn, "request", None)
+    return None if request is None else request.path
+
+
 def client_token(server, client):
     """The session token a viser client connected with, or None.
 
@@ -614,10 +630,10 @@ def client_token(server, client):
     parameter), so the token is in the path of the websocket request.
     """
     from urllib.parse import parse_qs, urlsplit
-    conn = server._websock_server._live_connections.get(client.client_id)   # viser 1.1 internals
-    if conn is None or conn.request is None:
+    path = websocket_request_path(server, client)
+    if path is None:
         return None
-    vals = parse_qs(urlsplit(conn.request.path).query).get(TOKEN_PARAM)
+    vals = parse_qs(urlsplit(path).query).get(TOKEN_PARAM)
     return vals[0] if vals else None
 
 
