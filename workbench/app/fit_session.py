@@ -161,7 +161,7 @@ class FitSession(BackgroundJob):
         doc["case"]["method"] = method
         doc.pop("parameters", None)
         if method != "gnss":
-            doc.pop("gnss", None)
+            doc.pop("gnss", None)      # the [gnss] table belongs to method G
         case = case_from_dict(doc, source="method switch", base_dir=self.base_case.base_dir,
                               allowed_dirs=ALLOWED_DIRS)
         self.base_case = case
