@@ -21,6 +21,7 @@ from workbench.campaign import format_comparison, run_campaign
 from workbench.core.errors import InputError
 from workbench.io.atomic import write_json_atomic
 from workbench.io.case import PARAMETERS, load_case
+from workbench.io.samples import DATA_DIR, sample_cases
 from workbench.methods import method_of, method_of_result, reconstruct
 from workbench.simulation import simulate, simulate_gnss, write_simulation
 from workbench.viz.figures import campaign_report, write_report
@@ -39,7 +40,7 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="make synthetic telemetry and truth.json from a case's [truth]")
-    s.add_argument("case", type=Path)
+    s.add_argument("case", type=Path, help=CASE_HELP)
     s.add_argument("--out", type=Path, required=True, help="output folder")
     s.add_argument("--seed", type=int, default=None, help="noise seed (default: [de].seed)")
     s.add_argument("--noise", type=float, default=0.01, help="current noise sigma, A (default 0.01)")
@@ -49,19 +50,48 @@ def build_parser():
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("reconstruct", help="fit the attitude motion to the case's telemetry")
-    r.add_argument("case", type=Path)
+    r.add_argument("case", type=Path, help=CASE_HELP)
     r.add_argument("--telemetry", type=Path, default=None, help="telemetry file (overrides [telemetry].file)")
-    r.add_argument("--out", type=Path, default=None, help="result JSON (default: result.json beside the case)")
+    r.add_argument("--out", type=Path, default=None,
+                   help="result JSON (default: result.json beside the case; NAME-result.json in the "
+                        "current folder for a bundled sample)")
     r.add_argument("--report", type=Path, default=None, help="also write a self-contained HTML report")
     r.add_argument("--seed", type=int, default=None, help="DE seed (overrides [de].seed)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_reconstruct)
     _add_campaign_commands(sub)
+    d = sub.add_parser("samples", help="list the bundled sample cases (their names work as CASE)")
+    d.set_defaults(func=cmd_samples)
     return p
 
 
+#: Help of every command's CASE argument.
+CASE_HELP = "a case file, or the name of a bundled sample (workbench samples lists them)"
+
+
+def case_path(arg):
+    """The case file ``arg`` names: the path itself, or the bundled sample of
+    that name when no such file exists (``workbench reconstruct aist-like``)."""
+    path = Path(arg)
+    if not path.exists() and len(path.parts) == 1 and str(path) in sample_cases():
+        return sample_cases()[str(path)]
+    return path
+
+
+def _is_sample(path):
+    return Path(path).resolve().is_relative_to(DATA_DIR)
+
+
+def cmd_samples(args):
+    for name, path in sample_cases().items():
+        case = load_case(path)
+        method = method_of(case)
+        print(f"{name:14s} method {method.letter} ({method.label}): {path}")
+    return 0
+
+
 def cmd_simulate(args):
-    case = load_case(args.case)
+    case = load_case(case_path(args.case))
     if method_of(case).letter == "G":
         sim = simulate_gnss(case, seed=args.seed, loss_of_lock=args.loss_of_lock)
         tel, truth = write_simulation(sim, args.out)
@@ -139,7 +169,7 @@ def format_result(result):
 
 
 def cmd_reconstruct(args):
-    case = load_case(args.case)
+    case = load_case(case_path(args.case))
     if args.telemetry is not None:
         case.telemetry_file = args.telemetry
     if args.seed is not None:
@@ -164,7 +194,12 @@ def cmd_reconstruct(args):
     finally:
         signal.signal(signal.SIGINT, old)
         progress.done()
-    out = args.out or case.base_dir / "result.json"
+    if args.out is not None:
+        out = args.out
+    elif _is_sample(case.base_dir):     # never write into the bundled data (or an installed package)
+        out = Path(f"{case.base_dir.name}-result.json")
+    else:
+        out = case.base_dir / "result.json"
     write_json_atomic(out, result.to_json())
     print(format_result(result))
     print(f"wrote {out}")
@@ -180,7 +215,7 @@ def cmd_reconstruct(args):
 
 def _add_campaign_commands(sub):
     m = sub.add_parser("montecarlo", help="a Monte Carlo campaign (simulate + fit N random initial states) on Dask")
-    m.add_argument("case", type=Path)
+    m.add_argument("case", type=Path, help=CASE_HELP)
     m.add_argument("--runs", type=int, required=True, help="number of runs (random initial states)")
     m.add_argument("--variants", nargs="+", default=None,
                    help="model variants to fit (method S: albedo, no-albedo, view-factor; "
@@ -200,7 +235,7 @@ def _add_campaign_commands(sub):
     r.add_argument("--out", type=Path, default=None, help="output folder (default: FILE_report beside the file)")
     r.set_defaults(func=cmd_report)
 
-    v = sub.add_parser("serve", help="serve the app (apps/recon.py) with the memory settings "
+    v = sub.add_parser("serve", help="serve the app (the page of apps/recon.py) with the memory settings "
                                      "of a long-running server",
                        usage="workbench serve [--address A] [--port P] "
                              "[--allow-websocket-origin HOST:PORT] [-- PANEL-SERVE-OPTIONS]",
@@ -222,7 +257,7 @@ def cmd_montecarlo(args):
         raise InputError(f"must be >= 1, got {args.workers}", "--workers")
     if not (args.noise >= 0 and math.isfinite(args.noise)):
         raise InputError(f"must be a finite number >= 0, got {args.noise}", "--noise")
-    case = load_case(args.case)
+    case = load_case(case_path(args.case))
     # SIGINT / SIGTERM stop the campaign cleanly: the runs in flight are
     # abandoned, the finished rows are already in the file (each written
     # atomically), the cluster is closed; a second signal aborts at once
@@ -264,10 +299,7 @@ def cmd_report(args):
 def cmd_serve(args):
     if not 0 < args.port < 65536:
         raise InputError(f"must be a port number 1-65535, got {args.port}", "--port")
-    app = Path(__file__).resolve().parents[1] / "apps" / "recon.py"
-    if not app.is_file():
-        raise InputError(f"the app script is not at {app} (serve runs the app of a source checkout)",
-                         "serve")
+    app = Path(__file__).resolve().parent / "app" / "recon.py"     # ships in the package
     if args.address in WILDCARD_ADDRESSES and not args.origins:
         raise InputError("binds every interface: name the HOST:PORT browsers will use with "
                          "--allow-websocket-origin", "--address")
