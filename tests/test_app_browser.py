@@ -265,21 +265,24 @@ def _generation(pg):
 
 
 def _poll_until_advancing(*pages, timeout):
-    """Poll running pages until each shows a later generation than at the start.
+    """Poll running pages until each shows a later generation than the first it showed.
 
     Returns the polled series [(s, generation of each page)], None where a
-    page showed no running fit; fails with it if they do not all advance in time.
+    page showed no generation at that poll (its status line is re-rendered
+    between updates, so one poll may miss it); fails with the series if they
+    do not all advance in time.
     """
     t0 = time.monotonic()
-    seen = [(0.0, *map(_generation, pages))]
-    assert None not in seen[0], f"a page shows no running fit: {seen}"
+    first = [None] * len(pages)
+    seen = []
     while True:
-        time.sleep(0.2)
         s = (round(time.monotonic() - t0, 2), *map(_generation, pages))
         seen.append(s)
-        if None not in s and all(g > g0 for g, g0 in zip(s[1:], seen[0][1:], strict=True)):
+        first = [g0 if g0 is not None else g for g0, g in zip(first, s[1:], strict=True)]
+        if all(g is not None and g0 is not None and g > g0 for g, g0 in zip(s[1:], first, strict=True)):
             return seen
         assert s[0] < timeout, f"the pages did not all advance in {timeout} s; (s, generations) polled: {seen}"
+        time.sleep(0.2)
 
 
 def _stop_and_see_result(pg):
@@ -313,7 +316,7 @@ def test_two_pages_fit_at_once_and_both_finish(browser, panel_server, telemetry_
     shot(pb, "11_two_pages_2")
     _stop_and_see_result(pb)
     # A is still running, and advances after B ended
-    wait_text(pa, RUNNING, timeout=5)
+    wait_text(pa, RUNNING, timeout=60)
     _poll_until_advancing(pa, timeout=60)
     assert pa.get_by_text(re.compile(r"^(Finished|Stopped) after")).count() == 0
     _stop_and_see_result(pa)

@@ -19,6 +19,7 @@ from bokeh.plotting import figure
 
 from workbench import campaign
 from workbench.core.errors import InputError
+from workbench.methods.registry import GNSS, method_of_result
 
 PANEL_COLORS = Category10_10
 
@@ -142,7 +143,7 @@ def summary_html(result):
         f"{rows}</table>"
         f"<p>Euler angles at t0: psi {psi:.2f} deg, alpha {alpha:.2f} deg, phi {phi:.2f} deg; "
         f"|w| {wn:.4f} deg/s</p>"
-        + (_gnss_quality_html(result, status) if result.case.method == "gnss" else
+        + (_gnss_quality_html(result, status) if method_of_result(result) is GNSS else
            f"<p>J = {result.J:.5g} A<sup>2</sup> over {result.n_points} samples; "
            f"sigma_fit = {result.sigma_fit:.4g} A ({100 * result.sigma_rel:.2f} % of Imax); "
            f"reduced chi-square {result.chi2:.3f}: noise floor {status}.</p>") +
@@ -163,7 +164,7 @@ def _gnss_quality_html(result, status):
 def result_layout(result):
     """Everything about a result in one Bokeh layout."""
     pr = result.problem
-    if result.case.method == "gnss":
+    if method_of_result(result) is GNSS:
         sky, (fc, fn) = gnss_data_figures(pr, result=result)
         fa, fw = attitude_figures(result.t, result.q, result.omega_B)
         return column(

@@ -52,6 +52,7 @@ import numpy as np
 
 from workbench.core.constants import R_EARTH_MEAN
 from workbench.core.frames import attitude_matrix, quaternion_from_matrix, quaternion_normalize
+from workbench.methods.registry import GNSS, TUMBLER, method_of, method_of_result
 from workbench.methods.tumbler import SUN_I, nadir_direction
 
 #: viridis (matplotlib's table, as in Bokeh's Viridis256) at entries 0, 16, ..., 240, 255
@@ -197,12 +198,12 @@ class SceneData:
     @classmethod
     def from_result(cls, result):
         """Take the arrays from a :class:`workbench.methods.solar.SolarResult` (or a free-tumbler result)."""
-        if hasattr(result, "fit"):
+        if method_of_result(result) is TUMBLER:
             return scene_data_from_tumbler(result)
         arc = result.problem.arc
         case = result.case
         k = len(case.panels)
-        if case.method == "gnss":
+        if method_of(case) is GNSS:
             return scene_data_from_problem(result.problem, result.q, None)
         return cls(t=np.asarray(result.t, float), q=np.asarray(result.q, float),
                    sun_O=np.asarray(arc.sun_O, float),
@@ -255,7 +256,7 @@ def scene_data_from_problem(problem, q, model):
     """
     arc, case = problem.arc, problem.case
     k = len(case.panels)
-    if case.method == "gnss":
+    if method_of(case) is GNSS:
         # no currents: the panels stay grey; the antenna, its cone and the lines of sight instead
         blank = np.full((len(arc.t), k), np.nan)
         return SceneData(t=np.asarray(arc.t, float), q=np.asarray(q, float),
