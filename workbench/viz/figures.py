@@ -19,6 +19,10 @@ from bokeh.plotting import figure
 
 from workbench import campaign
 from workbench.core.errors import InputError
+from workbench.core.forward import attitude_at
+from workbench.core.frames import attitude_matrix, euler_from_quaternion
+from workbench.io.atomic import write_text_atomic
+from workbench.io.case import PARAMETERS
 from workbench.methods.registry import GNSS, method_of_result
 
 PANEL_COLORS = Category10_10
@@ -97,7 +101,6 @@ def convergence_figure(history=None, width=860, height=260, source=None):
 
 def attitude_figures(t, q, omega_B, width=860, height=240):
     """Euler angles (deg) and body rates (deg/s) along the arc."""
-    from workbench.core.frames import euler_from_quaternion
     psi, alpha, phi = (np.degrees(a) for a in euler_from_quaternion(q))
     tm = _minutes(t)
     fa = figure(width=width, height=height, title="attitude: psi, alpha, phi",
@@ -119,7 +122,6 @@ def attitude_figures(t, q, omega_B, width=860, height=240):
 
 def parameter_rows(result):
     """Rows (name, value, sigma, unit) in the case file's units."""
-    from workbench.io.case import PARAMETERS
     rows = []
     for n, p in result.case.parameters.items():
         unit, f = PARAMETERS[n].unit, PARAMETERS[n].to_si
@@ -193,7 +195,6 @@ def write_report(result, path):
     from bokeh.embed import file_html
     from bokeh.resources import INLINE
 
-    from workbench.io.atomic import write_text_atomic
     doc = file_html(result_layout(result), INLINE, title=f"Reconstruction {result.case.name}")
     write_text_atomic(path, doc)
 
@@ -421,8 +422,6 @@ def gnss_data_figures(problem, n_sky=4, width=860, height=240, result=None):
     for k in picks:
         if result is not None:
             axis = result.axis_fit[k]
-            from workbench.core.forward import attitude_at
-            from workbench.core.frames import attitude_matrix
             qk = attitude_at(pr.arc, result.q[None], result.omega_B[None], pr.t_obs[k:k + 1])[0, 0]
             ref = attitude_matrix(qk).T @ np.array([1.0, 0.0, 0.0])
             what = "fitted axis"
@@ -585,7 +584,6 @@ def write_campaign_report(df, summary, comparison, meta, path):
     from bokeh.embed import file_html
     from bokeh.resources import INLINE
 
-    from workbench.io.atomic import write_text_atomic
     doc = file_html(campaign_layout(df, summary, comparison, meta), INLINE,
                     title=f"Campaign {meta.get('case_name', '')}")
     write_text_atomic(path, doc)

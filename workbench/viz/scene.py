@@ -52,6 +52,7 @@ import numpy as np
 
 from workbench.core.constants import R_EARTH_MEAN
 from workbench.core.frames import attitude_matrix, quaternion_from_matrix, quaternion_normalize
+from workbench.io.atomic import write_text_atomic
 from workbench.methods.registry import GNSS, TUMBLER, method_of, method_of_result
 from workbench.methods.tumbler import SUN_I, nadir_direction
 
@@ -402,7 +403,6 @@ class AttitudeScene:
 
     def _draw_trail(self, t_s):
         """Body-axis tips over the last :data:`TRAIL_S` seconds, fading out."""
-        from workbench.core.frames import attitude_matrix
         d = self.data
         past = (d.t >= t_s - TRAIL_S - 1e-9) & (d.t < t_s)
         ts = np.concatenate([d.t[past], [t_s]])
@@ -597,7 +597,6 @@ def export_html(result, path=None, source="model", n_frames=120, frame_s=0.1):
     finally:
         srv.stop()
     if path is not None:
-        from workbench.io.atomic import write_text_atomic
         write_text_atomic(path, doc)
     return doc
 
