@@ -10,6 +10,9 @@ http://127.0.0.1:5006/recon. The bundled sample case (``data/aist-like``) is
 preloaded.
 """
 
+import panel as pn
+
 from workbench.app import serve_page
 
-serve_page()
+if pn.state.served:
+    serve_page()

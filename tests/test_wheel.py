@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 from helpers import ROOT, free_port
+from test_app_browser import CHROMIUM, CHROMIUM_ARGS, open_app
 
 from workbench.io.case import load_case
 from workbench.methods import reconstruct
@@ -82,7 +83,8 @@ def test_workbench_reconstruct_of_a_bundled_sample_equals_the_checkouts_run(inst
     assert doc["parameters"] == ours["parameters"]
 
 
-def test_workbench_serve_from_the_wheel_serves_the_app_page(installed, tmp_path):
+@pytest.mark.browser
+def test_workbench_serve_from_the_wheel_serves_the_app_with_its_sample(installed, tmp_path):
     venv, outside = installed
     port = free_port()
     env = dict(_environ(), WORKBENCH_VISER_PORT=str(free_port()))
@@ -99,9 +101,17 @@ def test_workbench_serve_from_the_wheel_serves_the_app_page(installed, tmp_path)
             except OSError:
                 assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-2000:]
                 time.sleep(0.3)
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/recon", timeout=120) as page:
-            assert page.status == 200
-            assert "bokeh" in page.read().decode().lower()
+        # the page itself is built over the websocket: open it in the browser
+        from playwright.sync_api import sync_playwright
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                pg = browser.new_page()
+                open_app(pg, f"http://127.0.0.1:{port}/recon")
+                # the bundled sample, read from the installed package, is loaded
+                pg.get_by_text("aist-like").first.wait_for(timeout=60000)
+            finally:
+                browser.close()
     finally:
         proc.terminate()
         try:

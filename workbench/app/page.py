@@ -369,8 +369,7 @@ def serve_page():
     ``panel serve`` runs a served script once per browser session, so both
     ``apps/recon.py`` (a source checkout) and the packaged
     ``workbench/app/recon.py`` (what ``workbench serve`` runs, in a checkout
-    or an installed wheel) are just a call of this. Outside ``panel serve``
-    it does nothing.
+    or an installed wheel) call this under ``if pn.state.served:`` (which
+    must stand in the script itself: it looks at its caller's module).
     """
-    if pn.state.served:
-        build_page().servable(title=TITLE)
+    build_page().servable(title=TITLE)
