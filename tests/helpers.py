@@ -37,14 +37,17 @@ def process_environ(pid):
 
 
 @contextmanager
-def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel=False):
+def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel=False, workbench=None,
+               cwd=ROOT):
     """``workbench serve`` (the app as README starts it) on a free 127.0.0.1
     port, its output in ``log``; yields ``{"url", "proc", "port", "log"}``
     once its liveness endpoint answers (which creates no app session; so
     ``panel_args`` must keep ``--liveness``) and stops it afterwards.
     ``env`` replaces the environment (default: ours). ``plain_panel``: run
     its ``panel serve`` command directly instead, with ``env`` exactly as
-    given (no allocator settings added)."""
+    given (no allocator settings added). ``workbench``: the ``workbench``
+    command to run instead of this interpreter's (an installed one), in
+    ``cwd``."""
     from workbench.app.serving import server_command
     port = port or free_port()
     env = dict(os.environ if env is None else env)
@@ -52,9 +55,10 @@ def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel
     if plain_panel:
         cmd = server_command(ROOT / "apps" / "recon.py", port=port, panel_args=panel_args)
     else:
-        cmd = [sys.executable, "-m", "workbench", "serve", "--port", str(port), "--", *panel_args]
+        command = [str(workbench)] if workbench else [sys.executable, "-m", "workbench"]
+        cmd = [*command, "serve", "--port", str(port), "--", *panel_args]
     with open(log, "wb") as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out, stderr=subprocess.STDOUT, env=env)
     try:
         deadline = time.monotonic() + 60
         while True:

@@ -32,7 +32,8 @@ pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[1]
 N_SESSIONS = 5
-SETTINGS = {"Max generations": 150}
+#: Short fits: the test is about sessions sharing one server, not about convergence.
+SETTINGS = {"Max generations": 60}
 
 
 @pytest.fixture(scope="module")

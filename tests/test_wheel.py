@@ -14,12 +14,11 @@ import os
 import subprocess
 import sys
 import sysconfig
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
-from helpers import ROOT, free_port
+from helpers import ROOT, served_app
+from playwright.sync_api import sync_playwright
 from test_app_browser import CHROMIUM, CHROMIUM_ARGS, open_app
 
 from workbench.io.case import load_case
@@ -86,36 +85,15 @@ def test_workbench_reconstruct_of_a_bundled_sample_equals_the_checkouts_run(inst
 @pytest.mark.browser
 def test_workbench_serve_from_the_wheel_serves_the_app_with_its_sample(installed, tmp_path):
     venv, outside = installed
-    port = free_port()
-    env = dict(_environ(), WORKBENCH_VISER_PORT=str(free_port()))
-    log = tmp_path / "serve.log"
-    with open(log, "wb") as sink:
-        proc = subprocess.Popen([str(venv / "bin" / "workbench"), "serve", "--port", str(port), "--",
-                                 "--liveness"], cwd=outside, stdout=sink, stderr=subprocess.STDOUT, env=env)
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/liveness", timeout=5):
-                    break
-            except OSError:
-                assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-2000:]
-                time.sleep(0.3)
+    with served_app(tmp_path / "serve.log", env=_environ(), workbench=venv / "bin" / "workbench",
+                    cwd=outside) as server:
         # the page itself is built over the websocket: open it in the browser
-        from playwright.sync_api import sync_playwright
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
             try:
                 pg = browser.new_page()
-                open_app(pg, f"http://127.0.0.1:{port}/recon")
+                open_app(pg, server["url"])
                 # the bundled sample, read from the installed package, is loaded
                 pg.get_by_text("aist-like").first.wait_for(timeout=60000)
             finally:
                 browser.close()
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()

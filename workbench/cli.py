@@ -16,15 +16,15 @@ import time
 from pathlib import Path
 
 from workbench import __version__
-from workbench.app.serving import WILDCARD_ADDRESSES, server_command, server_environment
-from workbench.campaign import format_comparison, run_campaign
 from workbench.core.errors import InputError
 from workbench.io.atomic import write_json_atomic
 from workbench.io.case import PARAMETERS, load_case
 from workbench.io.samples import DATA_DIR, sample_cases
-from workbench.methods import method_of, method_of_result, reconstruct
-from workbench.simulation import simulate, simulate_gnss, write_simulation
-from workbench.viz.figures import campaign_report, write_report
+
+# The layers a command runs (methods, simulation, campaign, viz, app) are
+# imported inside the command's function: they load numba, skyfield, bokeh,
+# panel and dask, seconds of start-up that `workbench --help`, a usage error
+# or another command should not wait for.
 
 
 class _Parser(argparse.ArgumentParser):
@@ -83,6 +83,8 @@ def _is_sample(path):
 
 
 def cmd_samples(args):
+    from workbench.methods import method_of
+
     for name, path in sample_cases().items():
         case = load_case(path)
         method = method_of(case)
@@ -91,6 +93,9 @@ def cmd_samples(args):
 
 
 def cmd_simulate(args):
+    from workbench.methods import method_of
+    from workbench.simulation import simulate, simulate_gnss, write_simulation
+
     case = load_case(case_path(args.case))
     if method_of(case).letter == "G":
         sim = simulate_gnss(case, seed=args.seed, loss_of_lock=args.loss_of_lock)
@@ -137,6 +142,8 @@ class _ProgressLine:
 
 def format_result(result):
     """The parameter table printed by ``workbench reconstruct``."""
+    from workbench.methods import method_of_result
+
     method = method_of_result(result)
     rows = [f"{'parameter':<10} {'value':>14} {'sigma':>12}  unit (case file)"]
     for n, p in result.case.parameters.items():
@@ -169,6 +176,9 @@ def format_result(result):
 
 
 def cmd_reconstruct(args):
+    from workbench.methods import method_of, reconstruct
+    from workbench.viz.figures import write_report
+
     case = load_case(case_path(args.case))
     if args.telemetry is not None:
         case.telemetry_file = args.telemetry
@@ -251,6 +261,8 @@ def _add_campaign_commands(sub):
 
 
 def cmd_montecarlo(args):
+    from workbench.campaign import run_campaign
+
     if args.runs < 1:
         raise InputError(f"must be >= 1, got {args.runs}", "--runs")
     if args.workers is not None and args.workers < 1:
@@ -289,6 +301,9 @@ def cmd_montecarlo(args):
 
 
 def cmd_report(args):
+    from workbench.campaign import format_comparison
+    from workbench.viz.figures import campaign_report
+
     rep = campaign_report(args.results, args.out)
     print(format_comparison(rep["comparison"]))
     for f in rep["files"]:
@@ -297,6 +312,8 @@ def cmd_report(args):
 
 
 def cmd_serve(args):
+    from workbench.app.serving import WILDCARD_ADDRESSES, server_command, server_environment
+
     if not 0 < args.port < 65536:
         raise InputError(f"must be a port number 1-65535, got {args.port}", "--port")
     app = Path(__file__).resolve().parent / "app" / "recon.py"     # ships in the package
