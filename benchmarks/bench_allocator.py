@@ -39,7 +39,7 @@ from dataclasses import replace
 from workbench.io.case import load_case
 from workbench.methods import reconstruct
 case = load_case({case!r})
-# the load test's settings (tests/test_app_browser.py FAST, 150 generations)
+# the browser tests' small fit settings (tests/test_app_browser.py FAST), 150 generations
 case = replace(case, de=replace(case.de, population=40, max_generations=150, min_generations=0,
                                 tol=0.0, restarts=1, seed=3, strategy="published"))
 reconstruct(case)                          # loads the compiled code

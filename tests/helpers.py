@@ -38,7 +38,7 @@ def process_environ(pid):
 
 @contextmanager
 def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel=False, workbench=None,
-               cwd=ROOT):
+               cwd=ROOT, timeout=60):
     """``workbench serve`` (the app as README starts it) on a free 127.0.0.1
     port, its output in ``log``; yields ``{"url", "proc", "port", "log"}``
     once its liveness endpoint answers (which creates no app session; so
@@ -47,7 +47,7 @@ def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel
     its ``panel serve`` command directly instead, with ``env`` exactly as
     given (no allocator settings added). ``workbench``: the ``workbench``
     command to run instead of this interpreter's (an installed one), in
-    ``cwd``."""
+    ``cwd``. ``timeout``: how long it may take to answer (s)."""
     from workbench.app.serving import server_command
     port = port or free_port()
     env = dict(os.environ if env is None else env)
@@ -60,7 +60,7 @@ def served_app(log, env=None, panel_args=("--liveness",), port=None, plain_panel
     with open(log, "wb") as out:
         proc = subprocess.Popen(cmd, cwd=cwd, stdout=out, stderr=subprocess.STDOUT, env=env)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + timeout
         while True:
             try:
                 with urllib.request.urlopen(f"http://127.0.0.1:{port}/liveness", timeout=5):

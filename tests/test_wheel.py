@@ -17,7 +17,7 @@ import sysconfig
 from pathlib import Path
 
 import pytest
-from helpers import ROOT, served_app
+from helpers import ROOT, free_port, served_app
 from playwright.sync_api import sync_playwright
 from test_app_browser import CHROMIUM, CHROMIUM_ARGS, open_app
 
@@ -85,8 +85,10 @@ def test_workbench_reconstruct_of_a_bundled_sample_equals_the_checkouts_run(inst
 @pytest.mark.browser
 def test_workbench_serve_from_the_wheel_serves_the_app_with_its_sample(installed, tmp_path):
     venv, outside = installed
-    with served_app(tmp_path / "serve.log", env=_environ(), workbench=venv / "bin" / "workbench",
-                    cwd=outside) as server:
+    env = dict(_environ(), WORKBENCH_VISER_PORT=str(free_port()))
+    # a fresh install compiles its bytecode on the first start: a generous deadline
+    with served_app(tmp_path / "serve.log", env=env, workbench=venv / "bin" / "workbench", cwd=outside,
+                    timeout=180) as server:
         # the page itself is built over the websocket: open it in the browser
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)

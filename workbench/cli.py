@@ -19,7 +19,7 @@ from workbench import __version__
 from workbench.core.errors import InputError
 from workbench.io.atomic import write_json_atomic
 from workbench.io.case import PARAMETERS, load_case
-from workbench.io.samples import DATA_DIR, sample_cases
+from workbench.io.samples import sample_cases
 
 # The layers a command runs (methods, simulation, campaign, viz, app) are
 # imported inside the command's function: they load numba, skyfield, bokeh,
@@ -76,10 +76,6 @@ def case_path(arg):
     if not path.exists() and len(path.parts) == 1 and str(path) in sample_cases():
         return sample_cases()[str(path)]
     return path
-
-
-def _is_sample(path):
-    return Path(path).resolve().is_relative_to(DATA_DIR)
 
 
 def cmd_samples(args):
@@ -179,7 +175,8 @@ def cmd_reconstruct(args):
     from workbench.methods import method_of, reconstruct
     from workbench.viz.figures import write_report
 
-    case = load_case(case_path(args.case))
+    path = case_path(args.case)
+    case = load_case(path)
     if args.telemetry is not None:
         case.telemetry_file = args.telemetry
     if args.seed is not None:
@@ -206,8 +203,8 @@ def cmd_reconstruct(args):
         progress.done()
     if args.out is not None:
         out = args.out
-    elif _is_sample(case.base_dir):     # never write into the bundled data (or an installed package)
-        out = Path(f"{case.base_dir.name}-result.json")
+    elif path != Path(args.case):       # a sample by its name: never write into the bundled data
+        out = Path(f"{args.case}-result.json")
     else:
         out = case.base_dir / "result.json"
     write_json_atomic(out, result.to_json())
@@ -245,7 +242,7 @@ def _add_campaign_commands(sub):
     r.add_argument("--out", type=Path, default=None, help="output folder (default: FILE_report beside the file)")
     r.set_defaults(func=cmd_report)
 
-    v = sub.add_parser("serve", help="serve the app (the page of apps/recon.py) with the memory settings "
+    v = sub.add_parser("serve", help="serve the app (the page workbench.app builds) with the memory settings "
                                      "of a long-running server",
                        usage="workbench serve [--address A] [--port P] "
                              "[--allow-websocket-origin HOST:PORT] [-- PANEL-SERVE-OPTIONS]",

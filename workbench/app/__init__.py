@@ -21,10 +21,22 @@ module:
 * :mod:`~workbench.app.serving`: what a served app keeps across sessions.
 """
 
-from workbench.app.campaign_session import CampaignSession, quick_campaign_case
-from workbench.app.config import ALLOWED_DIRS, DATA, DEFAULT_CASE, bundled_cases
-from workbench.app.fit_session import FitSession, Snapshot
-from workbench.app.page import ReconApp, build_page, serve_page
+import importlib
+
+#: The package's names and their modules, loaded on first use: importing
+#: :mod:`workbench.app.serving` (as ``workbench serve`` does before it starts
+#: panel) must not load panel, bokeh and the methods.
+_LAZY = {"CampaignSession": "campaign_session", "quick_campaign_case": "campaign_session",
+         "ALLOWED_DIRS": "config", "DATA": "config", "DEFAULT_CASE": "config", "bundled_cases": "config",
+         "FitSession": "fit_session", "Snapshot": "fit_session",
+         "ReconApp": "page", "build_page": "page", "serve_page": "page"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"workbench.app.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'workbench.app' has no attribute {name!r}")
+
 
 __all__ = ["ALLOWED_DIRS", "DATA", "DEFAULT_CASE", "CampaignSession", "FitSession", "ReconApp", "Snapshot",
            "build_page", "bundled_cases", "quick_campaign_case", "serve_page"]

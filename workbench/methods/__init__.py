@@ -4,8 +4,9 @@
 telemetry (:mod:`~workbench.methods.tumbler`), with
 :mod:`~workbench.methods.registry` saying which method a case uses.
 
-The layers above (simulation, campaign, viz, app, cli) import these names
-from here, not from the modules that define them. :func:`reconstruct` and
+The layers above (simulation, campaign, viz, app, cli) import the methods'
+entry points from here (the registry and the tumbler's geometry helpers
+also from their modules). :func:`reconstruct` and
 :func:`build_problem` dispatch to the case's method.
 """
 

@@ -2,8 +2,9 @@
 
 Every consumer above the methods layer (the command line, the simulator,
 campaigns, reports and the app) asks this registry which method a case uses
-and calls that method's entry points; none of them branches on the case's
-strings. A new method is one new module under :mod:`workbench.methods`
+and calls that method's entry points instead of branching on the case's
+strings (campaign studies are looked up by ``[case].method``, the key they
+are registered under). A new method is one new module under :mod:`workbench.methods`
 that builds a :class:`Method`, and one line in :data:`REGISTERED` below.
 """
 
