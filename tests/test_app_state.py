@@ -521,7 +521,7 @@ def test_the_birds_case_runs_in_the_viewer_and_shows_its_result(tmp_path):
     scene = SceneData.from_result(r)
     np.testing.assert_allclose(np.einsum("mij,mj->mi", attitude_matrix(scene.q), scene.sun_O),
                                attitude_matrix(r.q)[:, :, 1], atol=1e-12)
-    np.testing.assert_array_equal(app._t3d, r.t)
+    np.testing.assert_array_equal(app.view3d.times, r.t)
     # the downloaded case reproduces the run's settings (truth: the command line's loader)
     (tmp_path / "case.toml").write_text(app.session.case_toml())
     (tmp_path / BIRDS_CSV.name).symlink_to(BIRDS_CSV)

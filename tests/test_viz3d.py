@@ -322,7 +322,7 @@ def test_app_wiring_live_best_result_and_time_player(server):
     for w, v in ((app.w_population, 20), (app.w_max_gen, 5), (app.w_min_gen, 0), (app.w_restarts, 1),
                  (app.w_polish, False), (app.w_strategy, "published")):
         w.value = v
-    app._view3d = view = viz3d.SessionView(server)
+    app.view3d.view = view = viz3d.SessionView(server)
     live = []
     orig = app._live_view3d
     app._live_view3d = lambda best: (orig(best), live.append(best))   # counts successes only
@@ -331,7 +331,7 @@ def test_app_wiring_live_best_result_and_time_player(server):
         assert _wait(lambda: len(view.scenes) == 1)
         app.w_run.clicks += 1
         assert app.session.wait(120) and app.session.status == "done", app.session.error
-        assert _wait(lambda: app.session.result is not None and app._t3d is not None)
+        assert _wait(lambda: app.session.result is not None and app.view3d.times is not None)
         r = app.session.result
         assert live, "no live update of the 3-D view during the fit"
         (sc,) = view.scenes.values()
@@ -340,7 +340,7 @@ def test_app_wiring_live_best_result_and_time_player(server):
             app.w_time.value = k
             wxyz = np.asarray(sc.handles["spacecraft"].wxyz, float)
             assert abs(abs(np.dot(wxyz, r.q[k] / np.linalg.norm(r.q[k]))) - 1.0) < 1e-9
-            assert app._spans and all(abs(sp.location - r.t[k] / 60.0) < 1e-12 for sp in app._spans)
+            assert app.view3d.spans and all(abs(sp.location - r.t[k] / 60.0) < 1e-12 for sp in app.view3d.spans)
         # clicking a Result plot (a Bokeh Tap event at x minutes) moves the time to the nearest grid point
         from bokeh.events import Tap
         figs = [o.object for o in app.result_pane.select(pn.pane.Bokeh)

@@ -73,9 +73,9 @@ def case_path(arg):
     """The case file ``arg`` names: the path itself, or the bundled sample of
     that name when no such file exists (``workbench reconstruct aist-like``)."""
     path = Path(arg)
-    if not path.exists() and len(path.parts) == 1 and str(path) in sample_cases():
-        return sample_cases()[str(path)]
-    return path
+    if path.exists() or len(path.parts) != 1:
+        return path
+    return sample_cases().get(str(path), path)
 
 
 def cmd_samples(args):

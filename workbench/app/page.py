@@ -143,23 +143,6 @@ class ReconApp(pn.viewable.Viewer):
         """How many times the convergence plot was streamed to in this run."""
         return self.fit_tab.n_stream_updates
 
-    # the 3-D view's state, as tests and scripts have read and set it on the page
-    @property
-    def _view3d(self):
-        return self.view3d.view
-
-    @_view3d.setter
-    def _view3d(self, view):
-        self.view3d.view = view
-
-    @property
-    def _t3d(self):
-        return self.view3d.times
-
-    @property
-    def _spans(self):
-        return self.view3d.spans
-
     # ---------------------------------------------------------------- errors
 
     def guard(self, fn):

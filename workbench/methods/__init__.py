@@ -22,7 +22,6 @@ from workbench.methods.registry import (
     REGISTERED,
     Method,
     build_problem,
-    method_named,
     method_of,
     method_of_result,
     reconstruct,
@@ -40,7 +39,7 @@ from workbench.methods.tumbler import TumblerResult, model_parameters, reconstru
 
 __all__ = [
     "REGISTERED", "GnssProblem", "GnssResult", "Method", "Problem", "Result", "SolarResult", "TumblerResult",
-    "axis_twin", "build_gnss_problem", "build_problem", "current_limits", "method_named", "method_of",
+    "axis_twin", "build_gnss_problem", "build_problem", "current_limits", "method_of",
     "method_of_result", "model_parameters", "reconstruct", "reconstruct_gnss", "reconstruct_solar",
     "reconstruct_tumbler", "recovery_errors", "settings_from_case", "sun_line_rotations",
     "twin_recovery_errors",

@@ -31,10 +31,10 @@ from workbench.core.sensors import (
 )
 from workbench.fit.attitude import attitude_to_params, full_attitude_box, initial_quaternion, rotations_about
 from workbench.fit.results import FitResult, jsonable
-from workbench.fit.search import Minimum, final_estimate, fit_setup, search_minima
+from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
 from workbench.fit.statistics import FLOOR_CHI2
 from workbench.io.telemetry import read_gnss_log
-from workbench.methods.solar import SUN_LINE_STEP_DEG, fix_dead_parameters, recovery_errors
+from workbench.methods.solar import fix_dead_parameters, recovery_errors
 
 # --------------------------------------------------------------------------
 # the problem
@@ -330,7 +330,7 @@ def gnss_minimum(problem, x, source):
 def axis_rotations(problem, x):
     """Candidates: ``x`` turned about the antenna axis at t0, which the axis series fixes
     no better than sunlight fixes the Sun line (``docs/design.md``, section 8)."""
-    return rotations_about(problem.pmap, x, problem.zeta(x[None, :])[0, 0], SUN_LINE_STEP_DEG)
+    return rotations_about(problem.pmap, x, problem.zeta(x[None, :])[0, 0], ROTATION_STEP_DEG)
 
 
 def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=None):

@@ -89,14 +89,6 @@ TUMBLER = Method(
 REGISTERED: dict[str, Method] = {m.name: m for m in (SOLAR, GNSS, TUMBLER)}
 
 
-def method_named(name: str) -> Method:
-    """The registered method called ``name``; ``KeyError`` names the known ones."""
-    try:
-        return REGISTERED[name]
-    except KeyError:
-        raise KeyError(f"no method {name!r}; registered: {', '.join(REGISTERED)}") from None
-
-
 def method_of(case) -> Method:
     """The method that reconstructs ``case``.
 
@@ -113,8 +105,8 @@ def method_of(case) -> Method:
 
 
 def method_of_result(result) -> Method:
-    """The registered method whose result type ``result`` is (most derived first)."""
-    for m in sorted(REGISTERED.values(), key=lambda m: -len(m.result_type.__mro__)):
+    """The registered method whose result type ``result`` is."""
+    for m in REGISTERED.values():
         if isinstance(result, m.result_type):
             return m
     raise TypeError(f"{type(result).__name__} is not the result of a registered method")
