@@ -32,8 +32,7 @@ pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[1]
 N_SESSIONS = 5
-#: Short fits: the test is about sessions sharing one server, not about convergence.
-SETTINGS = {"Max generations": 60}
+SETTINGS = {"Max generations": 150}
 
 
 @pytest.fixture(scope="module")
