@@ -233,11 +233,12 @@ def test_viewer_shows_a_bad_upload_and_keeps_working(telemetry_bytes):
     app.w_telemetry.value = telemetry_bytes
     assert not app.alert.visible
     assert app.session.telemetry is not None and "short.csv" in app.status.object
-    # a bad setting typed into a widget is shown, a good one clears it
+    # a bad setting typed into a widget is marked with its label, a good one clears it
     app.w_population.value = 2
-    assert app.alert.visible and "[de].population" in app.alert.object
+    assert [p.label for p in app.problems.errors] == ["Population"] and app.w_run.disabled
+    assert app.problems.form.visible and "at least 5" in app.problems.form.object
     app.w_population.value = 30
-    assert not app.alert.visible and app.session.case.de.population == 30
+    assert not app.problems.form.visible and app.session.case.de.population == 30 and not app.w_run.disabled
 
 
 def test_fixing_a_parameter_in_the_table_fills_a_value():
@@ -463,7 +464,7 @@ def test_estimating_psi_of_the_free_tumbler_is_refused_with_the_frames_message()
     df = app.w_params.value.copy()
     df.loc[df.parameter == "psi", ["estimate", "lower", "upper"]] = [True, 0.0, 360.0]
     app.w_params.value = df
-    assert app.alert.visible and "[parameters].psi" in app.alert.object
+    assert app.alert.visible and "Parameters: psi" in app.alert.object
     assert app.session.case is before and app.session.model_parameters()["psi"].fixed   # the case kept
 
 

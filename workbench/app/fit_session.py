@@ -15,6 +15,7 @@ import json
 import threading
 import time
 import tomllib
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +95,7 @@ class FitSession(BackgroundJob):
         self.status = "idle"       # idle | running | done | cancelled | error
         self.error = ""
         self.run_case = None
+        self.started_utc = None    # when the last run started (aware UTC datetime)
         self.per_stage_progress = False
         self._lock = threading.Lock()
         self._reset_buffer()
@@ -149,6 +151,13 @@ class FitSession(BackgroundJob):
         self.problem = None
         self.telemetry, self.telemetry_bytes = telemetry, data
         self.telemetry_name, self.telemetry_uploaded = name, uploaded
+        self.forget_result()
+
+    def forget_result(self):
+        """The inputs are new: the last run's result is not of them (the page keeps it in its history)."""
+        self.result = None
+        self.status = "idle"
+        self.error = ""
 
     def set_method(self, method):
         """Switch the case between the methods of the registry that read their
@@ -167,6 +176,7 @@ class FitSession(BackgroundJob):
         self.base_case = case
         self.case = case
         self.problem = None
+        self.forget_result()
         if self.telemetry_bytes is not None:
             try:
                 self._parse_telemetry(case)
@@ -210,6 +220,7 @@ class FitSession(BackgroundJob):
             self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = old
             raise
         self.problem = None
+        self.forget_result()
 
     def _parse_telemetry(self, case=None):
         self.telemetry = self._read_telemetry(self.telemetry_bytes, self.telemetry_name, case or self.case)
@@ -252,8 +263,11 @@ class FitSession(BackgroundJob):
     def parameter_frame(self, case=None):
         """The parameter table in the case file's units."""
         params = self.model_parameters(case)
+        unused = self.method(case).unused_parameters
         rows = []
         for n in PARAMETER_ORDER:
+            if n in unused:
+                continue
             unit, f, (dlo, dhi) = PARAMETERS[n].unit, PARAMETERS[n].to_si, PARAMETERS[n].bounds
             p = params.get(n)
             if p is None:
@@ -436,6 +450,7 @@ class FitSession(BackgroundJob):
         self.error = ""
         self.status = "running"
         self.run_case = self.case
+        self.started_utc = datetime.now(UTC)
         # the free tumbler reports once per continuation stage (one entry of its history each)
         self.per_stage_progress = is_tumbler(self.case)
         return self.launch(self._fit, self.case, self.telemetry, notify=notify)

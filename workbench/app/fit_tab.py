@@ -1,4 +1,4 @@
-"""The Fit (live) tab: progress line, convergence plot, current best and live model."""
+"""The Fit (live) tab: progress bar and line, convergence plot, current best and live model."""
 
 import html
 
@@ -7,6 +7,22 @@ from bokeh.models import ColumnDataSource
 
 from workbench.app.panes import best_html
 from workbench.viz.figures import convergence_figure, live_fit_data, live_fit_figure
+
+#: How a unit of J is written on the page.
+UNIT_TEXT = {"A^2": "A²"}
+
+
+def time_left_s(generation, total_generations, elapsed_s):
+    """The longest the DE can still take, s: the generations left at the pace so far.
+
+    ``generation`` counts over the restarts (as :class:`~workbench.fit.progress.Progress`
+    does), ``total_generations`` is their limit (restarts x max generations).
+    The stop rule usually ends a run earlier, so this is an upper estimate;
+    None before the first generation.
+    """
+    if generation <= 0 or elapsed_s <= 0:
+        return None
+    return max(total_generations - generation, 0) * elapsed_s / generation
 
 
 class LiveFitTab(pn.viewable.Viewer):
@@ -17,8 +33,10 @@ class LiveFitTab(pn.viewable.Viewer):
         super().__init__(**params)
         self.progress = pn.pane.Markdown("Press **▶ Run fit** in the sidebar to start.",
                                          sizing_mode="stretch_width", styles={"font-size": "15px"})
-        self.stream_info = pn.pane.Str("", styles={"font-size": "12px", "color": "#555"},
-                                       css_classes=["wb-readout"])
+        # indeterminate (value -1) while the arc is prepared, then generations of the limit
+        self.bar = pn.indicators.Progress(value=0, max=1, visible=False, sizing_mode="stretch_width",
+                                          height=14, bar_color="primary", margin=(0, 10))
+        self.J_unit = "A^2"
         # named so a browser test can read its length (Bokeh.documents[0].get_model_by_name)
         self.conv_source = ColumnDataSource({"generation": [], "J": []}, name="wb-convergence")
         self.best_table = pn.pane.HTML("", sizing_mode="stretch_width")
@@ -30,11 +48,11 @@ class LiveFitTab(pn.viewable.Viewer):
         conv = convergence_figure(source=self.conv_source, width=750, height=250)
         conv.sizing_mode = "stretch_width"
         self.conv_fig = conv
+        self.live_heading = pn.pane.Markdown("#### Model (current best) vs measured", visible=False)
         self._layout = pn.Column(
-            self.progress, self.stream_info, pn.pane.Bokeh(conv, sizing_mode="stretch_width"),
+            self.bar, self.progress, pn.pane.Bokeh(conv, sizing_mode="stretch_width"),
             pn.Row(pn.Column(pn.pane.Markdown("#### Current best parameters"), self.best_table, width=230),
-                   pn.Column(pn.pane.Markdown("#### Model (current best) vs measured"),
-                             self.live_pane, sizing_mode="stretch_width"),
+                   pn.Column(self.live_heading, self.live_pane, sizing_mode="stretch_width"),
                    sizing_mode="stretch_width"),
             sizing_mode="stretch_width")
 
@@ -48,16 +66,26 @@ class LiveFitTab(pn.viewable.Viewer):
         self.n_stream_updates = 0
         self.best_table.object = ""
         self.live_pane.objects = []
+        self.live_heading.visible = False
         self._live_source = None
         self.live_problem = None
 
-    def started(self, per_stage):
-        """The run is on; ``per_stage``: one convergence point per continuation stage."""
+    def started(self, per_stage, method, max_generations, restarts):
+        """The run is on; ``per_stage``: one convergence point per continuation stage.
+
+        ``method`` (the registry's entry) gives the unit of J; the bar counts
+        generations (or stages) of ``restarts`` runs of ``max_generations``.
+        """
+        self.J_unit = method.J_unit
+        unit = UNIT_TEXT.get(self.J_unit, self.J_unit)
         self.conv_fig.title.text = ("convergence: J at the end of each continuation stage" if per_stage
                                     else "convergence: best J per generation")
         self.conv_fig.xaxis.axis_label = "stage" if per_stage else "generation"
-        self.progress.object = "Preparing the arc (orbit, Sun, field, albedo) ..."
-        self.stream_info.object = ""
+        self.conv_fig.yaxis.axis_label = f"J, {unit}" if unit else "J"
+        self._limit = (max(int(max_generations), 1), max(int(restarts), 1))
+        self.bar.param.update(value=-1, max=100, visible=True, bar_color="primary")
+        self.progress.object = (f"**Preparing the data** for method {method.letter} ({html.escape(method.label)}) "
+                                "... the first generation follows.")
 
     def _reset_convergence(self):
         if self._reset_pending:
@@ -69,13 +97,14 @@ class LiveFitTab(pn.viewable.Viewer):
         self._reset_convergence()
         if snap.problem is not None:
             self.live_problem = snap.problem
-            self.progress.object = "Differential evolution running ..."
+            self.progress.object = "**Differential evolution starting** ... the first generation follows."
         pr = self.live_problem
         if snap.model is not None and self._live_source is None and pr is not None:
             fig, self._live_source = live_fit_figure(pr.samples.t, pr.y_raw, pr.case.panel_columns,
                                                      pr.arc.t, snap.model, imax_a=pr.case.imax_a,
                                                      width=520, height=330)
             self.live_pane.objects = [pn.pane.Bokeh(fig)]
+            self.live_heading.visible = True
         if snap.history:
             g, J = zip(*snap.history, strict=True)
             self.conv_source.stream({"generation": list(g), "J": list(J)})
@@ -86,23 +115,36 @@ class LiveFitTab(pn.viewable.Viewer):
         if p is not None:
             stage = {"de": "differential evolution"}.get(p.stage, p.stage)
             step = f"generation **{p.generation}**"
+            unit = UNIT_TEXT.get(self.J_unit, self.J_unit)
+            J = f"best J = **{p.best_J:.5g}{' ' + unit if unit else ''}**"
+            left = ""
             if per_stage:
                 step, stage = f"stage **{p.generation}**", f"arc continuation, {stage}"
+                self.bar.value = -1
+            elif p.stage == "de":
+                limit, restarts = self._limit
+                t_left = time_left_s(p.generation, limit * restarts, p.elapsed_s)
+                if t_left is not None:
+                    left = f" · at most **{t_left:.0f} s** left"
+                self.bar.param.update(max=limit * restarts, value=min(p.generation, limit * restarts))
+            else:
+                self.bar.value = -1       # polishing: no count to show
             self.progress.object = (
-                f"**Run {p.restart + 1}** · {step} · best J = **{p.best_J:.5g} A²** · "
-                f"**{p.evals_per_s:,.0f}** evaluations/s · elapsed **{p.elapsed_s:.1f} s** · {stage}")
+                f"**Run {p.restart + 1}** · {step} · {J} · "
+                f"**{p.evals_per_s:,.0f}** evaluations/s · elapsed **{p.elapsed_s:.1f} s**{left} · {stage}")
             self.best_table.object = best_html(p.best, free_names)
-        n = len(self.conv_source.data["generation"])
-        self.stream_info.object = f"convergence plot: {n} points, {self.n_stream_updates} updates"
 
     def stopping(self):
+        self.bar.value = -1
         self.progress.object = "Stopping: finishing with the best solution so far ..."
 
     def failed(self, error):
-        self.progress.object = f"**The run failed.** {html.escape(error)}"
+        self.bar.param.update(value=0, visible=False)
+        self.progress.object = f"**The run failed**: {html.escape(error)}"
 
     def finished(self, r, stop_latency_s):
         """The run's end in the status line (the result itself goes to the Result tab)."""
+        self.bar.param.update(value=self.bar.max, bar_color="warning" if r.cancelled else "success")
         stop = ""
         if r.cancelled and stop_latency_s is not None:
             stop = f" (ended {stop_latency_s:.2f} s after Stop)"

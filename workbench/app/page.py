@@ -20,10 +20,11 @@ import panel as pn
 
 from workbench.app.campaign_tab import CampaignTab
 from workbench.app.case_card import CaseCard
-from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, bundled_cases
+from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, TUMBLER_DE_KEYS, bundled_cases
 from workbench.app.data_tab import DataTab
 from workbench.app.fit_session import FitSession
 from workbench.app.fit_tab import LiveFitTab
+from workbench.app.problems import ProblemsBox
 from workbench.app.result_tab import ResultTab
 from workbench.app.serving import (
     app_logger,
@@ -35,8 +36,10 @@ from workbench.app.serving import (
 from workbench.app.session_loop import SessionLoop
 from workbench.app.settings import FitSettings
 from workbench.app.settings_cards import FitSettingsCard, ModelCard, PanelsCard, ParametersCard
+from workbench.app.validation import check_settings
 from workbench.app.view3d_tab import View3DTab
 from workbench.core.errors import InputError
+from workbench.core.parameters import PARAMETERS, TUMBLER_PARAMETERS
 
 log = app_logger()      # WORKBENCH_LOG_LEVEL=info: session counts and memory on stderr
 
@@ -58,7 +61,7 @@ WIDGETS = {
                 "w_seed", "w_strategy", "w_polish"),
     "model_card": ("w_albedo", "w_profile", "w_shadow", "w_torques", "w_duration", "w_step", "w_gap"),
     "panels_card": ("w_panels",),
-    "fit_tab": ("progress", "stream_info", "conv_source", "conv_fig", "best_table", "live_pane"),
+    "fit_tab": ("progress", "bar", "conv_source", "conv_fig", "best_table", "live_pane"),
     "data_tab": ("data_info", "data_table", "data_plots"),
     "result_tab": ("result_pane", "w_dl_json", "w_dl_csv", "w_dl_toml"),
     "view3d": ("w_time", "w_source3d", "time_info", "view_frame"),
@@ -105,30 +108,34 @@ class ReconApp(pn.viewable.Viewer):
         for part, names in WIDGETS.items():
             for name in names:
                 setattr(self, name, getattr(getattr(self, part), name))
-        self.w_run = pn.widgets.Button(label="▶ Run fit", color="primary", width=170, height=42)
-        self.w_stop = pn.widgets.Button(label="■ Stop", color="danger", width=170, height=42, disabled=True)
+        self.w_run = pn.widgets.Button(label="▶ Run fit", color="primary", width=170, height=42,
+                                       description="Start the fit with the settings below")
+        self.w_stop = pn.widgets.Button(label="■ Stop", color="danger", width=170, height=42, disabled=True,
+                                        description="End the fit now, keeping the best solution so far")
+        # disabled in the browser at the click, before the server has seen it: no double start
+        self.w_run.js_on_click(code="source.disabled = true")
+        self.run_reason = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10),
+                                           styles={"font-size": "12px"})
         self.status = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10))
         self.frame_note = pn.pane.Alert(TUMBLER_NOTE, alert_type="info", visible=False,
                                         sizing_mode="stretch_width", styles={"font-size": "12px"})
-        self.alert = pn.pane.Alert("", alert_type="danger", visible=False, sizing_mode="stretch_width")
-        self.w_dismiss = pn.widgets.Button(label="dismiss", color="light", width=80, visible=False)
+        self.problems = ProblemsBox()
+        self.alert = self.problems.alert
         self.w_run.on_click(lambda e: self.guard(self._on_run))
         self.w_stop.on_click(lambda e: self._on_stop())
-        self.w_dismiss.on_click(lambda e: self._clear_error())
         self._inputs = [w for card in (self.de_card, self.model_card, self.case_card, self.params_card,
                                        self.panels_card) for w in card.inputs()]
 
     def _build_layout(self):
         self.sidebar = pn.Column(
-            pn.Row(self.w_run, self.w_stop), self.status, self.frame_note,
+            pn.Row(self.w_run, self.w_stop), self.run_reason, self.problems, self.status, self.frame_note,
             self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card,
             sizing_mode="stretch_width")
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
                             ("3-D view", self.view3d), ("Campaign", self.campaign), dynamic=False,
                             sizing_mode="stretch_width")
         # scrolls itself, so a tab switch can also scroll back to the top
-        self.main = pn.Column(pn.Row(self.alert, self.w_dismiss, sizing_mode="stretch_width"), self.tabs,
-                              sizing_mode="stretch_both", scroll=True)
+        self.main = pn.Column(self.tabs, sizing_mode="stretch_both", scroll=True)
 
     def template(self):
         return pn.template.FastListTemplate(
@@ -158,16 +165,67 @@ class ReconApp(pn.viewable.Viewer):
         return False
 
     def show_error(self, text):
-        self.alert.object = f"**Problem:** {html.escape(text)}"
-        self.alert.visible = True
-        self.w_dismiss.visible = True
-        if self.loop.served and pn.state.notifications is not None:
-            pn.state.notifications.error(text, duration=8000)
+        self.problems.show_error(text)
 
     def _clear_error(self):
-        self.alert.visible = False
-        self.w_dismiss.visible = False
-        self.alert.object = ""
+        self.problems.clear_error()
+
+    # ---------------------------------------------------------------- the form
+
+    def check_form(self):
+        """Check every field of the form, mark the bad ones; True when none is an error."""
+        s = self.session
+        if s.base_case is None:
+            return True
+        method = s.method(s.base_case)
+        numbers, labels = self.settings.numbers(), self.settings.labels()
+        keep = [k for k in numbers if (k.startswith("de.") and (method.name != "tumbler" or k[3:] in
+                                                                 TUMBLER_DE_KEYS))
+                or (k.startswith("arc.") and k[4:] in method.reads)]
+        specs = TUMBLER_PARAMETERS if method.name == "tumbler" else PARAMETERS
+        problems = check_settings({k: numbers[k] for k in keep}, labels, self.settings.bounds.table, specs,
+                                  self.settings.panels.table if "panels" in method.reads else None,
+                                  uses_imax="imax" in method.reads)
+        for card in (self.de_card, self.model_card, self.params_card, self.panels_card):
+            card.mark(problems)
+        self.problems.show_form(problems)
+        self._update_run()
+        return not self.problems.errors
+
+    def _field_message(self, e):
+        """An InputError of the settings with the key named by its label in the form."""
+        where = str(e.where or "").removeprefix("key ")
+        label = self._key_labels().get(where)
+        if label is None and where.startswith("[parameters]."):
+            label = f"Parameters: {where.split('.', 1)[1]}"
+        if label is None and where.startswith("[spacecraft]"):
+            label = "Panels"
+        return f"{label}: {e.message}" if label else str(e)
+
+    def _key_labels(self):
+        labels = self.settings.labels()
+        out = {f"[de].{k[3:]}": v for k, v in labels.items() if k.startswith("de.")}
+        out.update({"[case].duration_s": labels["arc.duration_s"], "[case].step_s": labels["arc.step_s"],
+                    "[telemetry].max_gap_s": labels["arc.max_gap_s"]})
+        return out
+
+    def _update_run(self):
+        """Run enabled only when a fit can start, with the reason when not."""
+        s = self.session
+        reason = ""
+        if s.running:
+            reason = ""
+        elif s.base_case is None:
+            reason = "load a case"
+        elif s.telemetry is None:
+            reason = "no telemetry loaded (upload a file under *1 · Load*)"
+        elif self.problems.errors:
+            n = len(self.problems.errors)
+            reason = f"{n} setting{'s' if n > 1 else ''} to fix (listed below, marked in red)"
+        elif not s.free_names():
+            reason = "every parameter is fixed: tick *fit?* for at least one"
+        self.w_run.disabled = s.running or bool(reason)
+        self.run_reason.object = f"Run is disabled: {reason}." if reason else ""
 
     # ---------------------------------------------------------------- loading and editing
 
@@ -188,49 +246,85 @@ class ReconApp(pn.viewable.Viewer):
 
     def _show_session(self):
         s = self.session
+        method = s.method()
         self.settings.show(s)
         self.case_card.show(s)
-        self.frame_note.visible = s.method().name == "tumbler"
+        for card in (self.de_card, self.model_card, self.panels_card):
+            card.show_method(method)
+        self.frame_note.visible = method.name == "tumbler"
         self.campaign.show_case(s.case)
         self.data_tab.show(s)
+        if s.result is None:
+            # new inputs: no result of them yet (earlier runs stay in the run history)
+            why = f"No result for case {s.case.name} yet: press Run fit."
+            self.result_tab.clear(why)
+            self.view3d.clear(why)
+        self.check_form()
         self.set_status()
 
     def _on_settings_edit(self, changed):
         """A setting changed in the sidebar: apply them all to the session."""
         if self.session.base_case is None:
             return False
-        if changed and not self.guard(lambda: self.session.apply(**self.settings.values())):
-            return False
+        if not self.check_form():
+            return False        # nothing applied until every field is valid
+        if changed:
+            try:
+                self.session.apply(**self.settings.values())
+            except InputError as e:
+                self.show_error(self._field_message(e))
+                self._update_run()
+                return False
         self._clear_error()
+        if changed and self.session.result is not None:
+            self.result_tab.mark_stale(f"the settings changed after this run of {self.session.run_case.name}")
         self.set_status()
         return True
 
     def set_status(self):
+        """The sidebar's status line: the loaded inputs, and the last run of them (never another case's)."""
         s = self.session
         name = s.case.name if s.case else "no case"
         if s.status == "running":
-            text = f"**Fitting** {html.escape(name)} ... (press Stop to end it with the best so far)"
+            text = (f"**Fitting** {html.escape(s.run_case.name)} (started {s.started_utc:%H:%M:%S} UTC) ... "
+                    "press Stop to end it with the best so far.")
         elif s.telemetry is None:
             text = f"Case **{html.escape(name)}** loaded; **no telemetry**: upload a CSV under *1 · Load*."
         else:
             text = (f"Case **{html.escape(name)}**, telemetry **{html.escape(str(s.telemetry_name))}** "
-                    f"({s.telemetry_size()}), {len(s.free_names())} free parameters. Ready: press **Run fit**.")
-            if s.status in ("done", "cancelled") and s.result is not None:
-                text = (f"{'Stopped' if s.status == 'cancelled' else 'Finished'} in {s.result.wall_s:.1f} s: "
-                        f"see the **Result** tab. " + text)
+                    f"({s.telemetry_size()}), {len(s.free_names())} free parameters.")
+            r = s.result
+            if s.status in ("done", "cancelled") and r is not None:
+                word = "Stopped" if s.status == "cancelled" else "Finished"
+                stale = " The settings changed since: run again for a result of them." \
+                    if s.case is not s.run_case else ""
+                text += (f" Last run (started {s.started_utc:%H:%M:%S} UTC): **{word}** in {r.wall_s:.1f} s, "
+                         f"see the **Result** tab.{stale}")
+            elif s.status == "error":
+                text += " The last run failed (the message is above)."
         self.status.object = text
         self.case_card.show_telemetry(s)
+        self._update_run()
 
     # ---------------------------------------------------------------- running
 
     def _on_run(self):
+        if self.session.running:
+            return              # a second click that reached the server before the button was disabled
         self._clear_error()
-        self.session.apply(**self.settings.values())
-        self.settings.mark_applied()
-        # Bokeh models are only changed on the session's loop (document locked)
-        self.fit_tab.begin(self.loop)
-        self.session.start(notify=self._notify)
-        self.fit_tab.started(self.session.per_stage_progress)
+        try:
+            if not self.check_form():
+                return
+            self.session.apply(**self.settings.values())
+            self.settings.mark_applied()
+            # Bokeh models are only changed on the session's loop (document locked)
+            self.fit_tab.begin(self.loop)
+            self.session.start(notify=self._notify)
+        finally:
+            self._update_run()     # the browser disabled Run at the click: enable it again unless running
+        s = self.session
+        de = s.de_settings(s.run_case)
+        self.fit_tab.started(s.per_stage_progress, s.method(s.run_case), de["max_generations"], de["restarts"])
         self._set_running(True)
         self.set_status()
         self._show_tab(1)
@@ -248,10 +342,10 @@ class ReconApp(pn.viewable.Viewer):
 
     def _set_running(self, running):
         """Run/Stop buttons; the inputs are locked while a fit runs."""
-        self.w_run.disabled = running
         self.w_stop.disabled = not running
         for w in self._inputs:
             w.disabled = running
+        self._update_run()
 
     def _notify(self):
         """Called from the worker thread: schedule a page update, nothing else."""
@@ -298,7 +392,7 @@ class ReconApp(pn.viewable.Viewer):
     def _finish(self, snap):
         self._set_running(False)
         if snap.status == "error":
-            self.fit_tab.failed(snap.error)
+            self.fit_tab.failed("the message is under the Run button")
             self.show_error(snap.error)
         else:
             r = snap.result
@@ -308,7 +402,8 @@ class ReconApp(pn.viewable.Viewer):
         self.set_status()
 
     def _show_result_tab(self, r):
-        self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r))
+        self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r),
+                             started_utc=self.session.started_utc)
         self._show_tab(2)
 
     def _time_figures(self, figs, r):
@@ -329,7 +424,7 @@ class ReconApp(pn.viewable.Viewer):
 
 def build_page():
     """The page of one session (called by ``panel serve`` per session)."""
-    pn.extension("tabulator", notifications=True)
+    pn.extension("tabulator")
     release_memory()        # what closed sessions left behind
     warn_if_allocator_untuned(log)
     app = ReconApp()

@@ -183,6 +183,20 @@ class FitSettings:
         return dict(parameters=self.bounds.table, panels=self.panels.table, de=self.de.values(),
                     model=self.model.values(), arc=self.arc.values())
 
+    def _numeric(self):
+        """key -> the Parameterized holding it and its name, of every number field."""
+        out = {f"de.{k}": (self.de, k) for k in DESettings.KEYS if k not in ("strategy", "polish")}
+        out.update({f"arc.{k}": (self.arc, k) for k in ("duration_s", "step_s", "max_gap_s")})
+        return out
+
+    def numbers(self):
+        """key (``"de.F"``, ``"arc.step_s"``) -> the number as typed (None when empty)."""
+        return {k: getattr(obj, n) for k, (obj, n) in self._numeric().items()}
+
+    def labels(self):
+        """key -> the field's label in the form."""
+        return {k: obj.param[n].label for k, (obj, n) in self._numeric().items()}
+
     def show(self, session):
         """Show the session's case; the watchers run once everything is in place."""
         with contextlib.ExitStack() as stack:

@@ -617,6 +617,8 @@ def _check_de(rd, d):
         rd.fail("[de].tol", "must be >= 0")
     if d.patience < 1 or d.max_generations < 1:
         rd.fail("[de].patience", "patience and max_generations must be >= 1")
+    if d.min_generations < 0:
+        rd.fail("[de].min_generations", "must be >= 0")
     if d.restarts < 1:
         rd.fail("[de].restarts", "must be >= 1")
     if d.seed < 0:

@@ -47,6 +47,13 @@ class Method:
         orientation).
     J_unit : str
         The unit of its objective ``J`` (for axes and reports).
+    reads : tuple of str
+        The case settings besides ``[de]`` that its model reads (the app
+        shows only these): ``albedo``, ``albedo_profile``, ``shadow``,
+        ``torques``, ``duration_s``, ``step_s``, ``max_gap_s``, ``panels``
+        (normals and telemetry columns), ``imax``.
+    unused_parameters : tuple of str
+        Parameters of the case's table its model does not contain.
     """
 
     name: str
@@ -58,6 +65,8 @@ class Method:
     result_type: type
     attitude_frame: str
     J_unit: str
+    reads: tuple[str, ...] = ()
+    unused_parameters: tuple[str, ...] = ()
 
 
 def _reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None, problem=None):
@@ -72,18 +81,23 @@ def _reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None, 
 SOLAR = Method(
     name="solar", letter="S", label="solar-panel currents", data="panel currents",
     build_problem=build_solar_problem, reconstruct=reconstruct_solar,
-    result_type=SolarResult, attitude_frame="orbital", J_unit="A^2")
+    result_type=SolarResult, attitude_frame="orbital", J_unit="A^2",
+    reads=("albedo", "albedo_profile", "shadow", "torques", "duration_s", "step_s", "max_gap_s", "panels", "imax"))
 
 GNSS = Method(
     name="gnss", letter="G", label="GNSS visibility", data="tracked GNSS satellites",
     build_problem=build_gnss_problem, reconstruct=reconstruct_gnss,
-    result_type=GnssResult, attitude_frame="orbital", J_unit="")
+    result_type=GnssResult, attitude_frame="orbital", J_unit="",
+    # the lines of sight are geometry: no albedo, shadow or panels
+    reads=("torques", "duration_s", "step_s"), unused_parameters=("A",))
 
 TUMBLER = Method(
     name="tumbler", letter="T", label="free tumbler (Sun fixed in inertial space)",
     data="panel currents with relative times (BIRDS export)",
     build_problem=build_tumbler_problem, reconstruct=_reconstruct_tumbler,
-    result_type=TumblerResult, attitude_frame="inertial-sun", J_unit="A^2")
+    result_type=TumblerResult, attitude_frame="inertial-sun", J_unit="A^2",
+    # torque-free on its own arc; the panel scale factors are solved per candidate
+    reads=("albedo", "panels"))
 
 #: The registered methods, by name. A new method is added here.
 REGISTERED: dict[str, Method] = {m.name: m for m in (SOLAR, GNSS, TUMBLER)}
