@@ -18,6 +18,7 @@ from pathlib import Path
 
 import panel as pn
 
+from workbench.app.accessibility import Accessibility
 from workbench.app.campaign_tab import CampaignTab
 from workbench.app.case_card import CaseCard
 from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, TUMBLER_DE_KEYS, bundled_cases
@@ -123,13 +124,14 @@ class ReconApp(pn.viewable.Viewer):
         self.alert = self.problems.alert
         self.w_run.on_click(lambda e: self.guard(self._on_run))
         self.w_stop.on_click(lambda e: self._on_stop())
+        self.a11y = Accessibility()
         self._inputs = [w for card in (self.de_card, self.model_card, self.case_card, self.params_card,
                                        self.panels_card) for w in card.inputs()]
 
     def _build_layout(self):
         self.sidebar = pn.Column(
             pn.Row(self.w_run, self.w_stop), self.run_reason, self.problems, self.status, self.frame_note,
-            self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card,
+            self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card, self.a11y,
             sizing_mode="stretch_width")
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
                             ("3-D view", self.view3d), ("Campaign", self.campaign), dynamic=False,
@@ -140,7 +142,8 @@ class ReconApp(pn.viewable.Viewer):
     def template(self):
         return pn.template.FastListTemplate(
             title=TITLE, sidebar=[self.sidebar], main=[self.main],
-            sidebar_width=430, accent="#1f5f99", header_background="#1f5f99", theme_toggle=False)
+            # the header's theme switch reloads the page with ?theme=dark; the plots follow the theme
+            sidebar_width=430, accent="#1f5f99", header_background="#1f5f99", theme_toggle=True)
 
     def __panel__(self):
         return pn.Row(pn.Column(self.sidebar, width=430), self.main)

@@ -1,0 +1,160 @@
+"""The app walked through as a new analyst would, in a real browser.
+
+Headless Debian chromium (playwright) on the served app (fixture
+``panel_server``). What is checked, each as a state waited for with a
+generous deadline (never a timing):
+
+* Run disables itself in the browser at the click (a double click starts
+  one fit and raises no error), the progress bar and line appear, and the
+  time from the click to each is printed (a figure for the log, not an
+  assertion);
+* three bad fields typed at once are all marked, listed with their labels,
+  and Run is disabled with the reason; fixing them clears it all;
+* in a method-G view no method-S control is shown;
+* after a case switch the last run's result is not shown as the new case's;
+* the tabs are keyboard tabs (``role="tab"``, Enter picks one).
+
+Screenshots of every tab at 1280 x 800 and 1920 x 1080 go to
+``test-artifacts/`` (looked at, not compared).
+"""
+
+import re
+import time
+
+import pytest
+from test_app_browser import (  # noqa: F401 - browser is a fixture
+    browser,
+    fast_settings,
+    open_app,
+    open_card,
+    shot,
+    type_number,
+    wait_text,
+)
+
+pytestmark = pytest.mark.browser
+
+RUNNING = re.compile(r"Run 1 · generation \d+")
+TABS = ("Data", "Fit (live)", "Result", "3-D view", "Campaign")
+
+
+@pytest.fixture()
+def page(browser, panel_server):  # noqa: F811 - the fixture above
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    pg = ctx.new_page()
+    open_app(pg, panel_server["url"])
+    yield pg
+    ctx.close()
+    assert panel_server["proc"].poll() is None, "the server died"
+
+
+def run_button(pg):
+    return pg.get_by_role("button", name="▶ Run fit")
+
+
+def wait_gone(pg, pattern, timeout=60):
+    """Wait until no element shows ``pattern`` (a state, polled)."""
+    deadline = time.monotonic() + timeout
+    while pg.get_by_text(pattern).count():
+        assert time.monotonic() < deadline, f"{pattern!r} still shown after {timeout} s"
+        time.sleep(0.2)
+
+
+def test_run_disables_itself_at_the_click_and_progress_shows_at_once(page):
+    wait_text(page, re.compile(r"Case aist-like"))
+    # a run that cannot end by itself: it is still running when its state is read
+    fast_settings(page, **{"Max generations": 100_000, "Min generations": 100_000})
+    t0 = time.monotonic()
+    run_button(page).dblclick()
+    page.wait_for_function("""() => {
+        for (const doc of Bokeh.documents) for (const m of doc.all_models)
+            if (m.label === '▶ Run fit') return m.disabled;
+        return false; }""", timeout=60000)
+    t_disabled = time.monotonic() - t0
+    wait_text(page, re.compile(r"Preparing the data|Differential evolution starting|Run 1 · generation"), 60)
+    t_first = time.monotonic() - t0
+    wait_text(page, RUNNING, timeout=120)
+    t_gen = time.monotonic() - t0
+    print(f"click -> Run disabled {t_disabled:.2f} s, -> first progress text {t_first:.2f} s, "
+          f"-> first generation shown {t_gen:.2f} s")
+    shot(page, "walk_01_running")
+    # one fit, no "a fit is running" error from the second click
+    assert page.get_by_text("a fit is running").count() == 0
+    assert page.get_by_text(re.compile(r"^Problem:")).count() == 0
+    assert page.get_by_text("convergence plot:").count() == 0      # no debug readout
+    assert page.locator(".bk-progress, progress").count() >= 1
+    page.get_by_role("button", name="■ Stop").click()
+    wait_text(page, re.compile(r"Stopped after \d+ generations"), timeout=90)
+    page.wait_for_function("""() => {
+        for (const doc of Bokeh.documents) for (const m of doc.all_models)
+            if (m.label === '▶ Run fit') return !m.disabled;
+        return false; }""", timeout=60000)
+
+
+def test_three_bad_fields_are_marked_at_once_and_run_says_why_it_is_off(page):
+    open_card(page, "3 · Fit settings")
+    for label, value in {"Population": 0, "F (mutation)": -3, "Crossover CR": 7}.items():
+        type_number(page, label, value)
+    wait_text(page, "Run is disabled: 3 settings to fix", timeout=60)
+    for label in ("Population", "F (mutation)", "Crossover CR"):
+        assert page.locator("li", has_text=label).count() >= 1, label
+    assert page.locator(".wb-error").count() == 3
+    assert run_button(page).is_disabled()
+    shot(page, "walk_02_three_bad_fields")
+    for label, value in {"Population": 40, "F (mutation)": 0.5, "Crossover CR": 0.9}.items():
+        type_number(page, label, value)
+    wait_gone(page, "Run is disabled")
+    assert page.locator(".wb-error").count() == 0 and not run_button(page).is_disabled()
+
+
+def test_a_method_g_view_has_no_method_s_control_and_no_old_result(page):
+    fast_settings(page, **{"Max generations": 15})
+    run_button(page).click()
+    wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
+    wait_text(page, re.compile(r"Last run .*Finished"), timeout=60)
+    page.get_by_label("Bundled case", exact=True).select_option("gnss-demo")
+    wait_text(page, re.compile(r"epochs of tracked GNSS satellites"), timeout=60)
+    # the solar run is not shown as the GNSS case's
+    assert page.get_by_text(re.compile(r"Last run")).count() == 0
+    page.get_by_role("tab", name="Result").click()
+    wait_text(page, "No result for case gnss-demo yet", timeout=60)
+    assert page.get_by_role("button", name="Result JSON").is_disabled()
+    for card in ("3 · Fit settings", "4 · Model and arc"):
+        open_card(page, card)
+    for label in ("Albedo model", "Albedo profile", "Earth shadow", "Max gap, s", "Tolerance, A²"):
+        assert not page.get_by_label(label, exact=True).is_visible(), label
+    assert page.get_by_label("Tolerance (of J)", exact=True).is_visible()
+    assert page.get_by_text("5 · Spacecraft panels").count() == 0 or \
+        not page.get_by_text("5 · Spacecraft panels").first.is_visible()
+    assert page.get_by_role("gridcell", name="A", exact=True).count() == 0
+    shot(page, "walk_03_gnss_controls")
+
+
+def test_tabs_are_keyboard_tabs(page):
+    tab = page.get_by_role("tab", name="Result")
+    tab.wait_for(timeout=60000)
+    assert page.get_by_role("tab").count() >= len(TABS)
+    tab.focus()
+    page.keyboard.press("Enter")
+    page.wait_for_function("""() => {
+        function* walk(r) {
+            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
+        for (const e of walk(document))
+            if (e.getAttribute('role') === 'tab' && e.textContent.trim() === 'Result')
+                return e.getAttribute('aria-selected') === 'true';
+        return false; }""", timeout=60000)
+    labelled = page.get_by_role("button", name=re.compile(r"^(Expand|Collapse) 3 · Fit settings"))
+    assert labelled.count() == 1
+
+
+def test_screenshots_of_every_tab_at_1280_and_1920(page):
+    fast_settings(page, **{"Max generations": 15})
+    run_button(page).click()
+    wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
+    wait_text(page, re.compile(r"Last run .*Finished"), timeout=60)
+    for width, height in ((1280, 800), (1920, 1080)):
+        page.set_viewport_size({"width": width, "height": height})
+        for i, name in enumerate(TABS):
+            page.get_by_role("tab", name=name).click()
+            time.sleep(1.5)       # let the layout settle for the picture (nothing is asserted on it)
+            shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
