@@ -37,6 +37,7 @@ from workbench.app.serving import (
 from workbench.app.session_loop import SessionLoop
 from workbench.app.settings import FitSettings
 from workbench.app.settings_cards import FitSettingsCard, ModelCard, PanelsCard, ParametersCard
+from workbench.app.theme import ThemeSwitch
 from workbench.app.validation import check_settings
 from workbench.app.view3d_tab import View3DTab
 from workbench.core.errors import InputError
@@ -125,6 +126,7 @@ class ReconApp(pn.viewable.Viewer):
         self.w_run.on_click(lambda e: self.guard(self._on_run))
         self.w_stop.on_click(lambda e: self._on_stop())
         self.a11y = Accessibility()
+        self.theme_switch = ThemeSwitch(self.session_snapshot)
         self._inputs = [w for card in (self.de_card, self.model_card, self.case_card, self.params_card,
                                        self.panels_card) for w in card.inputs()]
 
@@ -141,9 +143,13 @@ class ReconApp(pn.viewable.Viewer):
 
     def template(self):
         return pn.template.FastListTemplate(
-            title=TITLE, sidebar=[self.sidebar], main=[self.main],
-            # the header's theme switch reloads the page with ?theme=dark; the plots follow the theme
-            sidebar_width=430, accent="#1f5f99", header_background="#1f5f99", theme_toggle=True)
+            title=TITLE, sidebar=[self.sidebar], main=[self.main], header=[self.theme_switch],
+            # our switch replaces the template's: it keeps the session over the reload a theme needs
+            sidebar_width=430, accent="#1f5f99", header_background="#1f5f99", theme_toggle=False)
+
+    def session_snapshot(self):
+        """The session file of this page (carried over a theme switch), or None."""
+        return None
 
     def __panel__(self):
         return pn.Row(pn.Column(self.sidebar, width=430), self.main)

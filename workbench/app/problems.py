@@ -26,8 +26,7 @@ class ProblemsBox(pn.viewable.Viewer):
                                            description="Hide this message")
         self.w_dismiss.on_click(lambda e: self.clear_error())
         self.errors = []           # the form's errors (FieldProblem), Run is disabled while there are any
-        self._layout = pn.Column(self.form, self.warnings, pn.Row(self.alert, self.w_dismiss,
-                                                                  sizing_mode="stretch_width"),
+        self._layout = pn.Column(self.form, self.warnings, self.alert, self.w_dismiss,
                                  sizing_mode="stretch_width", margin=0)
 
     def __panel__(self):
