@@ -359,6 +359,233 @@ def test_app_wiring_live_best_result_and_time_player(server):
         view.close()
 
 
+# -- what the scene explains: legend, camera presets, viser's panel, clearing ---------------
+
+
+def _received(ws, want, timeout=30.0):
+    """The messages (dicts with ``"type"``) a raw viser client received, read
+    until ``want(messages)`` holds or ``timeout`` s pass.
+
+    Decoded as viser's client does (``viser.infra``'s wire format: two 8-byte
+    lengths, zstd-compressed msgpack, then raw buffers)."""
+    import msgspec
+    import zstandard
+    got = []
+    end = time.monotonic() + timeout
+    while not want(got) and time.monotonic() < end:
+        try:
+            raw = ws.recv(timeout=0.5)
+        except TimeoutError:
+            continue
+        n_inner = int.from_bytes(raw[0:8], "little")
+        n_comp = int.from_bytes(raw[8:16], "little")
+        inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + n_comp], max_output_size=n_inner)
+        got += msgspec.msgpack.decode(inner)["messages"]
+    return got
+
+
+def _rows(colors):
+    """The distinct RGB rows of a colour prop (one colour or one per item), in order."""
+    out = []
+    for c in np.asarray(colors).reshape(-1, 3):
+        if tuple(int(v) for v in c) not in out:
+            out.append(tuple(int(v) for v in c))
+    return tuple(out)
+
+
+def _of_type(messages, name):
+    return [m for m in messages if m["type"] == name]
+
+
+@pytest.fixture(scope="module")
+def gnss_data():
+    """Scene data of the GNSS demo case drawn at its true attitude (method G)."""
+    import json
+
+    from workbench.methods import build_gnss_problem
+    demo = ROOT / "data" / "gnss-demo" / "case.toml"
+    pr = build_gnss_problem(load_case(demo))
+    q = np.array(json.loads((demo.parent / "truth.json").read_text())["history"]["q"])
+    return viz3d.scene_data_from_problem(pr, q, None)
+
+
+def test_legend_names_what_each_method_draws_in_the_colours_viser_was_sent(server, result, gnss_data):
+    # truth: the colours in the props viser sends for each node (the handles'),
+    # and which nodes the scene of each method has
+    for data, root in ((viz3d.SceneData.from_result(result), "/leg_s"), (gnss_data, "/leg_g")):
+        sc = viz3d.AttitudeScene(server.scene, data, root=root)
+        try:
+            if data.los_t is not None:
+                # an epoch with tracked, untracked and hidden satellites in view
+                k = int(np.argmax([(t & u).any() + (~t & u).any() + (~u).any() for t, u in
+                                   zip(data.los_tracked, data.los_usable, strict=True)]))
+                sc.set_time(data.los_t[k])
+            legend = {e.key: e for e in viz3d.legend_entries(data, "model")}
+            h = sc.handles
+            assert legend["nadir"].colors == _rows(h["nadir"].colors)
+            assert legend["earth"].colors == (tuple(h["earth"].color),)
+            assert legend["bus"].colors == (tuple(h["bus"].color),)
+            assert legend["body_axes"].colors == _rows(h["body_axes"].colors)
+            assert legend["orbital_axes"].colors == _rows(h["orbital_axes"].colors)
+            (sun_rgb,) = _rows(h["sun"].colors)
+            assert sun_rgb in legend.get("sun", legend.get("sun_eclipse")).colors
+            if data is gnss_data:
+                # no panel currents: grey panels, no colour scale; the antenna and lines of sight
+                assert "panels" not in legend and legend["panels_no_data"].colors == (viz3d.NO_DATA_RGB,)
+                assert all(tuple(h[f"panel_{i}"].color) == viz3d.NO_DATA_RGB for i in range(len(data.panels)))
+                assert legend["antenna"].colors == _rows(h["antenna"].colors)
+                assert legend["antenna_cone"].colors == (tuple(h["antenna_cone"].color),)
+                drawn = set(_rows(h["gnss_los"].colors))
+                assert drawn == {legend["los_tracked"].colors[0], legend["los_untracked"].colors[0]}
+                assert _rows(h["gnss_los_hidden"].colors) == legend["los_hidden"].colors
+            else:
+                assert not {"antenna", "antenna_cone", "los_tracked", "los_untracked", "los_hidden"} & set(legend)
+                assert "antenna" not in h and "gnss_los" not in h
+                # the scale's ends are the colours of no current and of imax on the plates' colormap
+                imax = float(np.max(data.imax_a))
+                scale = legend["panels"]
+                assert scale.scale and "model current" in scale.label and scale.high == f"{imax:.2f} A"
+                assert scale.colors[0] == tuple(int(c) for c in viz3d.map_colors([0.0], 0, imax)[0])
+                assert scale.colors[-1] == tuple(int(c) for c in viz3d.map_colors([imax], 0, imax)[0])
+                plates = {tuple(h[f"panel_{i}"].color) for i in range(len(data.panels))}
+                lo, hi = _luminance(scale.colors[0]), _luminance(scale.colors[-1])
+                assert all(lo - 1 <= _luminance(c) <= hi + 1 for c in plates if c != viz3d.NO_DATA_RGB)
+                assert "measured current" in {e.key: e for e in viz3d.legend_entries(data, "measured")}[
+                    "panels"].label
+        finally:
+            sc.remove()
+
+
+def test_connected_client_gets_viser_control_panel_minimised(server):
+    # truth: the messages a client receives (decoded as viser's client does);
+    # viser's CONTROL_PANEL_ID names its main control panel
+    from viser._gui_handles import CONTROL_PANEL_ID
+    view = viz3d.SessionView(server)
+    ws = _connect(view)
+    try:
+        msgs = _received(ws, lambda m: _of_type(m, "GuiSetPanelCollapsedMessage")
+                         and _of_type(m, "ThemeConfigurationMessage"))
+        collapsed = [m for m in _of_type(msgs, "GuiSetPanelCollapsedMessage") if m["uuid"] == CONTROL_PANEL_ID]
+        assert collapsed and collapsed[-1]["collapsed"] is True
+        theme = _of_type(msgs, "ThemeConfigurationMessage")[-1]
+        assert theme["show_logo"] is False and theme["show_share_button"] is False
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
+def _angle(u, v):
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    return float(np.arccos(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v), -1.0, 1.0)))
+
+
+def test_camera_presets_put_the_client_camera_on_the_scene_geometry(server, result):
+    # truth: the arc's Sun direction and nadir at the cursor, the drawn Earth
+    # (a sphere of radius rho at distance D, seen under asin(rho / d)) and the
+    # field of view the client reported (1 rad, see _connect)
+    view = viz3d.SessionView(server)
+    view.set_data(result)
+    ws = _connect(view)
+    try:
+        assert _wait(lambda: len(view.scenes) == 1 and None not in view.scenes.values())
+        i = len(result.t) // 3
+        view.set_time(result.t[i])
+        (cid,) = view.scenes
+        cam = server.get_clients()[cid].camera
+        view.set_camera("sun")
+        sun = result.problem.arc.sun_O[i]
+        np.testing.assert_allclose(cam.look_at, 0.0, atol=1e-12)
+        np.testing.assert_allclose(cam.position / np.linalg.norm(cam.position), sun, atol=1e-6)
+        assert abs(cam.up_direction @ sun) < 0.95        # a usable up vector
+        # what the client itself was sent: the same position
+        sent = _received(ws, lambda m: any(np.allclose(x["position"], cam.position)
+                                           for x in _of_type(m, "SetCameraPositionMessage")))
+        assert any(np.allclose(x["position"], cam.position) for x in _of_type(sent, "SetCameraPositionMessage"))
+        view.set_camera("nadir")
+        (sc,) = view.scenes.values()
+        earth = np.asarray(sc.handles["earth"].position, float)
+        # from above: the camera looks down the nadir, through the body, at the Earth
+        assert _angle(cam.look_at - cam.position, earth) < 1e-6
+        assert np.linalg.norm(cam.position) > 1.0 and np.allclose(cam.look_at, 0.0)
+        view.set_camera("earth")
+        rho, half_fov = sc.handles["earth"].radius, 0.5 * 1.0
+        axis = cam.look_at - cam.position
+        to_earth = earth - cam.position
+        # the whole disc and the body inside the field of view
+        assert _angle(axis, to_earth) + np.arcsin(rho / np.linalg.norm(to_earth)) < half_fov
+        assert _angle(axis, -cam.position) < half_fov
+        with pytest.raises(ValueError, match="camera preset"):
+            view.set_camera("moon")
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
+def test_tab_clear_empties_the_scene_disables_the_player_and_says_why(server, result):
+    # truth: the client's own node registry and the widgets' state
+    from workbench.app.view3d_tab import View3DTab
+    tab = View3DTab(lambda fn: fn())
+    tab.view = view = viz3d.SessionView(server)
+    ws = _connect(view)
+    try:
+        assert _wait(lambda: len(view.scenes) == 1)
+        tab.set_data(result)
+        (cid,) = view.scenes
+        client_scene = server.get_clients()[cid].scene
+        assert "/spacecraft" in client_scene._handle_from_node_name
+        tab.w_time.value = 7
+        tab.toggle_play()
+        tab.clear("Another case is loaded.")
+        assert "/spacecraft" not in client_scene._handle_from_node_name
+        assert tab.time_info.object == "Another case is loaded."
+        assert not tab.playing and tab.w_play.label == "▶ Play"
+        controls = (tab.w_time, tab.w_play, tab.w_back, tab.w_forward, *tab.w_cameras.values())
+        assert all(w.disabled for w in controls)
+        assert tab.legend.object == "" and not tab.w_source3d.visible
+        assert tab.times is None and tab.w_time.value == 0
+        tab.step(1)                     # the player does nothing without a scene
+        assert tab.w_time.value == 0
+        # the next data draws again
+        tab.set_data(result)
+        assert "/spacecraft" in client_scene._handle_from_node_name
+        assert not any(w.disabled for w in controls)
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
+def test_tab_player_is_labelled_steps_loops_and_plays_at_the_chosen_speed(result, gnss_data):
+    # truth: the grid index the scene is at (w_time) after each action
+    from workbench.app.view3d_tab import View3DTab
+    tab = View3DTab(lambda fn: fn())
+    for w in (tab.w_back, tab.w_play, tab.w_forward, tab.w_time, tab.w_speed, *tab.w_cameras.values()):
+        assert w.label.strip()               # visible text on every control
+    tab.set_data(result)
+    n = len(result.t)
+    assert tab.w_time.end == n - 1 and not tab.w_time.disabled
+    tab.step(-1)
+    assert tab.w_time.value == n - 1          # back from the start loops to the end
+    tab.step(1)
+    assert tab.w_time.value == 0
+    tab.w_speed.value = 5
+    tab.toggle_play()
+    assert tab.playing and tab.w_play.label == "⏸ Pause"
+    tab._tick()                               # what the periodic callback runs
+    assert tab.w_time.value == 5
+    tab.toggle_play()
+    assert not tab.playing and tab.w_play.label == "▶ Play"
+    assert f"of {result.t[-1]:.0f} s" in tab.time_info.object
+    # the panel-colour choice: shown with panel currents, hidden for method G
+    assert tab.w_source3d.visible
+    assert 'data-key="panels"' in tab.legend.object
+    tab.set_data(gnss_data)
+    assert not tab.w_source3d.visible
+    assert 'data-key="los_tracked"' in tab.legend.object and 'data-key="panels"' not in tab.legend.object
+
+
 BROWSER_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 

@@ -8,26 +8,28 @@ spacecraft is ``/spacecraft``):
 ==============================  ===============================================
 ``{root}/spacecraft``           frame node; its ``wxyz`` is the body -> O
                                 rotation, i.e. the attitude ``q`` itself
-``{root}/spacecraft/bus``       the bus (grey box)
+``{root}/spacecraft/bus``       the bus (grey box, :data:`BUS_RGB`)
 ``{root}/spacecraft/panel_{i}`` panel ``i`` (a thin plate on the face whose
                                 normal is ``case.panels[i]``), coloured by its
                                 current on the viridis colormap, 0 .. imax
-``{root}/spacecraft/axes``      body axes (red X_b, green Y_b, blue Z_b)
-``{root}/orbital_axes``         orbital-frame axes, fixed
+``{root}/spacecraft/axes``      body axes, arrows coloured :data:`AXIS_RGB`
+                                (red X_b, green Y_b, blue Z_b)
+``{root}/orbital_axes``         orbital-frame axes, fixed, the paler
+                                :data:`ORBITAL_AXIS_RGB`
 ``{root}/sun``                  arrow along ``sun_O`` at the cursor time
                                 (yellow when sunlit, grey in eclipse)
 ``{root}/nadir``                arrow along nadir ``(-1, 0, 0)``
 ``{root}/trail``                line segments through the body-axis tips over
                                 the last :data:`TRAIL_S` s (fading with age)
-``{root}/earth``                the Earth, a sphere toward nadir whose
-                                apparent angular radius seen from the origin is
-                                ``asin(R_E / |r|)`` (scaled distance)
+``{root}/earth``                the Earth, a smooth shaded sphere toward nadir
+                                whose apparent angular radius seen from the
+                                origin is ``asin(R_E / |r|)`` (scaled distance)
 ``{root}/spacecraft/antenna``   method G: the GNSS antenna axis (body axes)
 ``{root}/spacecraft/antenna_cone`` method G: its visibility cone (translucent)
 ``{root}/gnss_los``             method G: lines of sight to the GNSS
                                 satellites at the log epoch nearest the
                                 cursor, green tracked, grey not tracked
-                                (the Earth-hidden ones are not drawn)
+``{root}/gnss_los_hidden``      method G: those hidden behind the Earth (red)
 ==============================  ===============================================
 
 Rotation convention: :func:`workbench.core.frames.attitude_matrix` gives ``A(q)``
@@ -42,8 +44,14 @@ The server is a process-wide singleton (:func:`get_server`), bound to
 127.0.0.1 unless ``WORKBENCH_VISER_HOST`` / ``WORKBENCH_VISER_PORT`` say
 otherwise. :func:`view` is the one-call notebook helper (live server);
 :func:`export_html` records a self-contained page for exported notebooks.
+
+Every colour drawn is a constant of this module, and :func:`legend_entries`
+names what a scene draws with those same constants, so the app's legend
+cannot drift from the scene. :func:`camera_preset` gives the camera poses
+("sun", "nadir", "earth") that :meth:`SessionView.set_camera` applies.
 """
 
+import math
 import os
 import threading
 from dataclasses import dataclass
@@ -71,6 +79,13 @@ NADIR_RGB = (0, 160, 255)
 ANTENNA_RGB = (230, 120, 20)
 TRACKED_RGB = (40, 180, 60)
 UNTRACKED_RGB = (150, 150, 150)
+#: a line of sight hidden behind the Earth (the sky plots' red)
+HIDDEN_RGB = (214, 39, 40)
+BUS_RGB = (170, 170, 175)
+EARTH_RGB = (40, 90, 170)
+#: three.js icosahedron detail of the Earth (20 (d + 1)^2 faces): a smooth
+#: limb although the Earth fills much of the view at LEO
+EARTH_DETAIL = 48
 #: lengths (scene units) of the antenna arrow, its cone and the lines of sight
 ANTENNA_LENGTH = 1.5
 CONE_LENGTH = 1.2
@@ -84,6 +99,10 @@ SOURCES = ("model", "measured")
 #: The trail shows where the body-axis tips were over the last TRAIL_S seconds.
 TRAIL_S = 600.0
 AXIS_RGB = np.array([(220, 40, 40), (40, 180, 40), (40, 80, 220)], float)
+#: the fixed orbital axes: the body-axis colours, paler (half way to white)
+ORBITAL_AXIS_RGB = np.rint(AXIS_RGB + 0.5 * (255.0 - AXIS_RGB))
+#: older trail points fade this far toward white
+TRAIL_FADE = 0.8
 
 
 def map_colors(values, vmin, vmax):
@@ -304,6 +323,11 @@ def cone_mesh(axis, half_angle_deg, length, n=48):
     return v, f
 
 
+def _axis_arrows(length):
+    """Three arrows (3, 2, 3) from the origin along X, Y, Z."""
+    return np.stack([np.zeros((3, 3)), length * np.eye(3)], axis=1)
+
+
 def earth_geometry(r_norm, clearance=EARTH_CLEARANCE):
     """Centre distance and radius (scene units) of the drawn Earth.
 
@@ -320,6 +344,150 @@ def earth_geometry(r_norm, clearance=EARTH_CLEARANCE):
     s = R_EARTH_MEAN / float(r_norm)
     D = clearance / (1.0 - s)
     return D, D * s
+
+
+def has_panel_currents(data):
+    """Whether the panels of ``data`` (:class:`SceneData`) have currents to colour them
+    by (method G's have none)."""
+    return bool(np.isfinite(data.model).any() or np.isfinite(data.measured).any())
+
+
+@dataclass(frozen=True)
+class LegendEntry:
+    """One line of the 3-D view's legend.
+
+    Attributes
+    ----------
+    key : str
+        What it names (e.g. ``"sun"``, ``"panels"``, ``"los_hidden"``).
+    label : str
+    colors : tuple of (r, g, b)
+        One swatch each; for a colour scale its stops, low to high.
+    scale : bool
+        ``colors`` is a continuous colour scale from ``low`` to ``high``.
+    low, high : str
+        The ends of the scale.
+    """
+
+    key: str
+    label: str
+    colors: tuple
+    scale: bool = False
+    low: str = ""
+    high: str = ""
+
+
+def _rgb(c):
+    return tuple(int(round(float(v))) for v in c)
+
+
+def legend_entries(data, source="model"):
+    """What a scene of ``data`` draws, with the colours it draws them in.
+
+    Only what this scene draws: the eclipse colour of the Sun arrow if the
+    arc has an eclipse, the antenna and the lines of sight for method G
+    (whose panels have no currents), the panels' colour scale (``source``
+    current, 0 to the largest ``imax``) otherwise.
+
+    Parameters
+    ----------
+    data : SceneData
+    source : {"model", "measured"}
+
+    Returns
+    -------
+    list of LegendEntry
+    """
+    if source not in SOURCES:
+        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    illum = np.asarray(data.illum, float)
+    out = []
+    if (illum > 0.5).any():
+        out.append(LegendEntry("sun", "Sun direction", (SUNLIT_RGB,)))
+    if (illum <= 0.5).any():
+        out.append(LegendEntry("sun_eclipse", "Sun direction, in eclipse", (ECLIPSE_RGB,)))
+    out += [LegendEntry("nadir", "nadir (toward the Earth's centre)", (NADIR_RGB,)),
+            LegendEntry("earth", "Earth, at its apparent size from the orbit", (EARTH_RGB,)),
+            LegendEntry("body_axes", "body axes x, y, z", tuple(_rgb(c) for c in AXIS_RGB)),
+            LegendEntry("orbital_axes", "orbital axes: zenith, along track, orbit normal",
+                        tuple(_rgb(c) for c in ORBITAL_AXIS_RGB)),
+            LegendEntry("trail", f"trail of the body-axis tips, last {TRAIL_S / 60:.0f} min (fading)",
+                        tuple(_rgb(c + (255.0 - c) * TRAIL_FADE * 0.5) for c in AXIS_RGB)),
+            LegendEntry("bus", "bus", (BUS_RGB,))]
+    if has_panel_currents(data):
+        imax = float(np.max(data.imax_a))
+        stops = map_colors(np.linspace(0.0, imax, 9), 0.0, imax)
+        out.append(LegendEntry("panels", f"solar panels: {source} current", tuple(_rgb(c) for c in stops),
+                               scale=True, low="0 A", high=f"{imax:.2f} A"))
+        series = data.model if source == "model" else data.measured
+        if not np.isfinite(series).all():
+            out.append(LegendEntry("panels_no_data", "solar panel without a value", (NO_DATA_RGB,)))
+    else:
+        out.append(LegendEntry("panels_no_data", "solar panels (no currents in this method)",
+                               (NO_DATA_RGB,)))
+    if data.antenna_B is not None:
+        out += [LegendEntry("antenna", "antenna axis", (ANTENNA_RGB,)),
+                LegendEntry("antenna_cone", f"antenna cone, half-angle {data.half_angle_deg:g}°",
+                            (ANTENNA_RGB,))]
+    if data.los_t is not None:
+        tracked, usable = np.asarray(data.los_tracked, bool), np.asarray(data.los_usable, bool)
+        for key, label, rgb, present in (
+                ("los_tracked", "line of sight to a GNSS satellite: tracked", TRACKED_RGB, tracked & usable),
+                ("los_untracked", "line of sight: not tracked", UNTRACKED_RGB, ~tracked & usable),
+                ("los_hidden", "line of sight: behind the Earth", HIDDEN_RGB, ~usable)):
+            if present.any():
+                out.append(LegendEntry(key, label, (rgb,)))
+    return out
+
+
+#: the camera presets (:func:`camera_preset`) and their button labels
+CAMERA_PRESETS = {"sun": "Sun view", "nadir": "Nadir view", "earth": "Whole Earth"}
+#: camera distance (scene units) from the body of the Sun and nadir views
+VIEW_DISTANCE = 6.0
+#: the body's reach (scene units) that the whole-Earth view keeps in the picture
+BODY_REACH = 2.5
+#: vertical field of view assumed when the client has not reported its own
+DEFAULT_FOV_RAD = math.radians(50.0)
+
+
+def camera_preset(name, sun_O, r_norm, fov_rad=DEFAULT_FOV_RAD):
+    """Camera pose of a preset view, in the scene (orbital) frame.
+
+    * ``"sun"``: from the Sun side, on the Sun direction from the body
+      (:data:`VIEW_DISTANCE` away), looking at the body, orbit normal up;
+    * ``"nadir"``: from above (zenith, ``+X_o``), looking down at the body
+      and the Earth below it, orbit normal up;
+    * ``"earth"``: from the orbit-normal side, far enough that the sphere
+      holding the drawn Earth (:func:`earth_geometry`) and the body
+      (:data:`BODY_REACH`) fits in the vertical field of view with a margin,
+      zenith up.
+
+    Parameters
+    ----------
+    name : {"sun", "nadir", "earth"}
+    sun_O : (3,) Sun direction in O
+    r_norm : float, m, the spacecraft's distance from the Earth's centre
+    fov_rad : float, the camera's vertical field of view
+
+    Returns
+    -------
+    (position, look_at, up) : three ndarrays (3,)
+    """
+    z_o, x_o = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    if name == "sun":
+        s = np.asarray(sun_O, float) / np.linalg.norm(sun_O)
+        up = z_o if abs(s[2]) < 0.9 else x_o        # the up vector must not lie along the view
+        return VIEW_DISTANCE * s, np.zeros(3), up
+    if name == "nadir":
+        return VIEW_DISTANCE * x_o, np.zeros(3), z_o
+    if name == "earth":
+        D, rho = earth_geometry(r_norm)
+        # the segment from the Earth's far side (-D - rho) to the body's reach on X
+        centre = np.array([0.5 * (BODY_REACH - D - rho), 0.0, 0.0])
+        radius = 0.5 * (BODY_REACH + D + rho)
+        dist = 1.15 * radius / math.sin(0.5 * float(fov_rad))
+        return centre + dist * z_o, centre, x_o
+    raise ValueError(f"camera preset must be one of {tuple(CAMERA_PRESETS)}, got {name!r}")
 
 
 class AttitudeScene:
@@ -367,13 +535,15 @@ class AttitudeScene:
         if self.root:
             # an explicit root, so that remove() leaves nothing behind
             h["root"] = sc.add_frame(self.root, show_axes=False)
-        h["orbital_axes"] = sc.add_frame(self.name("orbital_axes"), axes_length=2.0,
-                                         axes_radius=0.015, origin_radius=0.03)
+        # axes as arrows, not viser frames, so that their colours are this module's
+        h["orbital_axes"] = sc.add_arrows(self.name("orbital_axes"), _axis_arrows(2.0),
+                                          ORBITAL_AXIS_RGB.astype(np.uint8), shaft_radius=0.012,
+                                          head_radius=0.04, head_length=0.1)
         h["spacecraft"] = sc.add_frame(self.name("spacecraft"), show_axes=False)
-        h["bus"] = sc.add_box(self.name("spacecraft/bus"), color=(170, 170, 175),
-                              dimensions=(BUS_SIZE,) * 3)
-        h["body_axes"] = sc.add_frame(self.name("spacecraft/axes"), axes_length=1.2 * BUS_SIZE,
-                                      axes_radius=0.03)
+        h["bus"] = sc.add_box(self.name("spacecraft/bus"), color=BUS_RGB, dimensions=(BUS_SIZE,) * 3)
+        h["body_axes"] = sc.add_arrows(self.name("spacecraft/axes"), _axis_arrows(1.2 * BUS_SIZE),
+                                       AXIS_RGB.astype(np.uint8), shaft_radius=0.03, head_radius=0.07,
+                                       head_length=0.14)
         half = 0.5 * BUS_SIZE
         for i, n in enumerate(d.panels):
             n = n / np.linalg.norm(n)
@@ -386,8 +556,9 @@ class AttitudeScene:
         h["nadir"] = sc.add_arrows(self.name("nadir"), np.array([[[0, 0, 0], [-1.6, 0, 0]]], float),
                                    NADIR_RGB, shaft_radius=0.03, head_radius=0.07, head_length=0.15)
         D, rho = earth_geometry(d.r_norm[0])
-        h["earth"] = sc.add_icosphere(self.name("earth"), radius=rho, color=(40, 90, 170),
-                                      subdivisions=4, position=(-D, 0.0, 0.0))
+        h["earth"] = sc.add_icosphere(self.name("earth"), radius=rho, color=EARTH_RGB,
+                                      subdivisions=EARTH_DETAIL, position=(-D, 0.0, 0.0),
+                                      cast_shadow=False, receive_shadow=False)
         self._sun_key = None
         self.trail_points = np.zeros((0, 2, 3))
         self._los_key = None
@@ -417,7 +588,7 @@ class AttitudeScene:
             # older segments fade to white
             age = np.repeat(np.linspace(1.0, 0.0, len(ts) - 1), 3)[:, None, None]
             base = np.tile(AXIS_RGB, (len(ts) - 1, 1))[:, None, :]
-            rgb = np.broadcast_to(base + (255.0 - base) * 0.8 * age, pts.shape)
+            rgb = np.broadcast_to(base + (255.0 - base) * TRAIL_FADE * age, pts.shape)
         self.trail_points = pts
         self.handles["trail"] = self.scene.add_line_segments(
             self.name("trail"), pts.astype(np.float32), rgb.astype(np.uint8), thickness=0.015)
@@ -429,13 +600,21 @@ class AttitudeScene:
         if k == self._los_key:
             return
         self._los_key = k
-        show = d.los_usable[k]
+        finite = np.isfinite(d.los_O[k]).all(axis=1)
+        show = d.los_usable[k] & finite
         g = d.los_O[k][show]
         pts = np.stack([np.zeros_like(g), LOS_LENGTH * g], axis=1)
         rgb = np.where(d.los_tracked[k][show][:, None], np.array(TRACKED_RGB), np.array(UNTRACKED_RGB))
         cols = np.repeat(rgb[:, None, :], 2, axis=1).astype(np.uint8)
         self.handles["gnss_los"] = self.scene.add_line_segments(
             self.name("gnss_los"), pts.astype(np.float32), cols, thickness=0.02)
+        # the Earth-hidden ones, thinner, in a node of their own
+        g = d.los_O[k][~d.los_usable[k] & finite]
+        pts = np.stack([np.zeros_like(g), LOS_LENGTH * g], axis=1)
+        cols = np.broadcast_to(np.array(HIDDEN_RGB, np.uint8), pts.shape)
+        self.handles["gnss_los_hidden"] = self.scene.add_line_segments(
+            self.name("gnss_los_hidden"), pts.astype(np.float32), np.ascontiguousarray(cols),
+            thickness=0.01)
 
     def _draw_sun(self, sun_O, sunlit):
         # arrows cannot be re-pointed through props: replace the node
@@ -645,7 +824,8 @@ class SessionView:
     sessions never see each other's spacecraft. :meth:`set_data`,
     :meth:`set_time`, :meth:`set_source` and :meth:`set_attitude_history`
     reach every client of the session; a client that connects later is built
-    from the latest state.
+    from the latest state. Each client's viser control panel starts minimised
+    (:func:`configure_client`): the app has its own controls and legend.
     """
 
     def __init__(self, server=None, token=None):
@@ -668,6 +848,8 @@ class SessionView:
         return f"{base}?websocket={quote(ws, safe='')}"
 
     def attach(self, client):
+        """A client of this session connected: its panel, its camera and its scene."""
+        configure_client(client)
         try:
             # a view from outside the Earth's side, Z_o (orbit normal) up
             client.camera.up_direction = (0.0, 0.0, 1.0)
@@ -675,6 +857,9 @@ class SessionView:
             client.camera.look_at = (0.0, 0.0, 0.0)
         except Exception:  # noqa: BLE001, S110 - the camera is cosmetic
             pass
+        self._build_for(client)
+
+    def _build_for(self, client):
         with self._lock:
             if self.data is None:
                 self.scenes[client.client_id] = None
@@ -705,9 +890,52 @@ class SessionView:
                 if old is not None:
                     old.remove()
                 if cid in clients:
-                    self.attach(clients[cid])
+                    self._build_for(clients[cid])
                 else:
                     self.scenes.pop(cid)
+
+    def clear(self):
+        """Empty the scene of every client (they stay attached for the next data)."""
+        with self._lock:
+            self.data = None
+            self.t_s = None
+            for cid, sc in self.scenes.items():
+                if sc is not None:
+                    try:
+                        sc.remove()
+                    except Exception:  # noqa: BLE001, S110 - e.g. the client just left
+                        pass
+                self.scenes[cid] = None
+
+    def set_camera(self, preset):
+        """Put every client's camera at a preset view (:func:`camera_preset`) of the
+        state drawn; returns ``{client_id: (position, look_at, up)}``."""
+        if preset not in CAMERA_PRESETS:
+            raise ValueError(f"camera preset must be one of {tuple(CAMERA_PRESETS)}, got {preset!r}")
+        poses: dict = {}
+        with self._lock:
+            d = self.data
+            if d is None:
+                return poses
+            sun = _lerp_rows(d.t, d.sun_O, self.t_s)
+            r = float(_lerp_rows(d.t, d.r_norm, self.t_s))
+            clients = self.server.get_clients()
+            for cid in self.scenes:
+                client = clients.get(cid)
+                if client is None:
+                    continue
+                try:
+                    fov = float(client.camera.fov) or DEFAULT_FOV_RAD
+                except AssertionError:        # the client has not reported its camera yet
+                    fov = DEFAULT_FOV_RAD
+                pos, look, up = camera_preset(preset, sun, r, fov)
+                with client.atomic():
+                    client.camera.up_direction = tuple(up)
+                    # position moves look_at along with it: set look_at after it
+                    client.camera.position = tuple(pos)
+                    client.camera.look_at = tuple(look)
+                poses[cid] = (pos, look, up)
+        return poses
 
     def _each(self, fn):
         with self._lock:
@@ -740,6 +968,13 @@ class SessionView:
         self._each(lambda sc: sc.remove())
         with self._lock:
             self.scenes.clear()
+
+
+def configure_client(client):
+    """viser's own control panel of ``client`` minimised to its title bar (the
+    user can still open it), without viser's logo and share button."""
+    client.gui.configure_theme(show_logo=False, show_share_button=False, control_width="small")
+    client.gui.main_panel.minimize()
 
 
 _views = {}
