@@ -572,7 +572,7 @@ def test_tab_player_is_labelled_steps_loops_and_plays_at_the_chosen_speed(result
     assert tab.w_time.value == 0
     tab.w_speed.value = 5
     tab.toggle_play()
-    assert tab.playing and tab.w_play.label == "⏸ Pause"
+    assert tab.playing and tab.w_play.label == "‖ Pause"
     tab._tick()                               # what the periodic callback runs
     assert tab.w_time.value == 5
     tab.toggle_play()
@@ -619,11 +619,29 @@ def _scene_tree_text(frame):
     return frame.evaluate("() => document.body.innerText")
 
 
+TIME_LINE = re.compile(r"t = (\d+) s .* of (\d+) s")
+
+
+def _wait_until(pg, cond, timeout_s=60.0, what="a state"):
+    """Poll ``cond()`` until it holds (the machine may be loaded: a generous deadline)."""
+    end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        pg.wait_for_timeout(250)
+
+
+def _time_line(pg):
+    return pg.get_by_text(TIME_LINE).first.inner_text()
+
+
 @pytest.mark.browser
-def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
+def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_scenes(panel_server):
     # truth: the browser's own WebGL2 context on viser's canvas inside the
-    # app's iframe (Debian chromium, SwiftShader), not pixels; and viser's
-    # scene-tree panel of each page (what that browser was sent)
+    # app's iframe (Debian chromium, SwiftShader); the layout boxes the browser
+    # computed (legend beside the scene) and its computed styles (the active
+    # panel-colour button solid); viser's own control panel (minimised, its
+    # scene tree shown only once opened: what that browser was sent); pixels
+    # of the iframe change when a camera preset or the time moves the view
     chromium = Path("/usr/bin/chromium")
     if not chromium.exists():
         pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")
@@ -635,6 +653,8 @@ def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
         try:
             pa = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
             pb = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
+            for pg in (pa, pb):
+                pg.set_default_timeout(90000)
             el_a, fa = _open_3d_tab(pa, panel_server["url"])
             _, fb = _open_3d_tab(pb, panel_server["url"])
             assert "?websocket=ws%3A%2F%2F127.0.0.1%3A" in el_a.get_attribute("src")
@@ -644,6 +664,10 @@ def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
                 const gl = c.getContext('webgl2');
                 return gl !== null && typeof gl.getParameter === 'function'; }""")
             assert ok
+            # viser's control panel is minimised: its open button shows, its scene tree does not
+            for f in (fa, fb):
+                f.get_by_role("button", name="Expand panel").wait_for(timeout=60000)
+                assert "Scene tree" not in _scene_tree_text(f)
             # a short fit in page A only
             pa.get_by_text("3 · Fit settings").first.click()
             for label, value in {"Population": 20, "Max generations": 5, "Min generations": 0,
@@ -654,32 +678,73 @@ def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
             pa.get_by_role("button", name="▶ Run fit").click()
             pa.get_by_text("See the Result tab").first.wait_for(timeout=120000)
             pa.get_by_text("3-D view", exact=True).first.click()
-            pa.get_by_text(re.compile(r"of \d+ s")).first.wait_for(timeout=30000)   # the player knows the arc
-            end = time.monotonic() + 30
-            while "spacecraft" not in _scene_tree_text(fa) and time.monotonic() < end:
-                pa.wait_for_timeout(300)
+            pa.get_by_text(TIME_LINE).first.wait_for(timeout=60000)   # the player knows the arc
+            # the legend, never over the scene (below it at 1280 px: viser needs 576 px or more)
+            legend = pa.locator(".legend3d").first
+            legend.get_by_text("Sun direction").first.wait_for(timeout=60000)
+            for text in ("nadir", "Earth", "body axes", "solar panels: model current"):
+                assert legend.get_by_text(text).first.is_visible(), text
+            assert legend.get_by_text("antenna").count() == 0          # method S draws no antenna
+            lb, fbox = legend.bounding_box(), el_a.bounding_box()
+            assert lb["x"] >= fbox["x"] + fbox["width"] - 1 or lb["y"] >= fbox["y"] + fbox["height"] - 1, \
+                (lb, fbox)
+            # the active panel colour is the solid button, the other one outlined (white)
+            bg = {name: pa.locator(".panel-colours .bk-btn", has_text=name).first.evaluate(
+                "e => getComputedStyle(e).backgroundColor") for name in ("model", "measured")}
+            assert bg["model"] == "rgb(31, 95, 168)" and bg["measured"] == "rgb(255, 255, 255)", bg
+            # every player control is labelled
+            for name in ("◀ Step back", "▶ Play", "Step forward ▶"):
+                assert pa.get_by_role("button", name=name).is_visible(), name
+            assert pa.get_by_label("Speed").is_visible()
+            # each camera preset moves the view the browser draws
+            pa.wait_for_timeout(1500)
+            for name, key in (("Nadir view", "nadir"), ("Whole Earth", "earth"), ("Sun view", "sun")):
+                before = _frame_image(el_a, art / "viz3d_before_preset.png")
+                pa.get_by_role("button", name=name).click()
+                _wait_until(pa, lambda before=before, key=key: _changed_fraction(
+                    before, _frame_image(el_a, art / f"viz3d_preset_{key}.png")) > 0.01, what=name)
+            pa.wait_for_timeout(1500)
+            pa.screenshot(path=str(art / "viz3d_tab_1280x800.png"))
+            pa.set_viewport_size({"width": 1920, "height": 1080})
+            pa.wait_for_timeout(2500)
+            pa.screenshot(path=str(art / "viz3d_tab_1920x1080.png"))
+            lb, fbox = legend.bounding_box(), el_a.bounding_box()
+            assert lb["x"] >= fbox["x"] + fbox["width"] - 1, (lb, fbox)      # beside it, with room
+            pa.set_viewport_size({"width": 1280, "height": 800})
+            # viser's panel opens on request and lists page A's spacecraft
+            fa.get_by_role("button", name="Expand panel").click()
+            _wait_until(pa, lambda: "spacecraft" in _scene_tree_text(fa), what="A's scene tree")
             pa.wait_for_timeout(1500)
             pa.screenshot(path=str(art / "viz3d_tab_after_fit.png"))
-            assert "spacecraft" in _scene_tree_text(fa)
             # the player moves the attitude the browser draws: the camera and the
             # scene are static, so the iframe's image changes only when the body
             # turns (and its panels recolour). Control: two frames without a move.
             img0 = _frame_image(el_a, art / "viz3d_t0.png")
             pa.wait_for_timeout(1000)
             img1 = _frame_image(el_a, art / "viz3d_t0_again.png")
-            before = pa.get_by_text(re.compile(r"of \d+ s")).first.inner_text()
-            pa.locator("button.last").first.click()
-            end = time.monotonic() + 30
-            while pa.get_by_text(re.compile(r"of \d+ s")).first.inner_text() == before and \
-                    time.monotonic() < end:
-                pa.wait_for_timeout(200)
-            assert pa.get_by_text(re.compile(r"of \d+ s")).first.inner_text() != before
+            pa.get_by_label("Speed").select_option("10×")
+            pa.get_by_role("button", name="▶ Play").click()
+            pa.get_by_role("button", name="‖ Pause").wait_for(timeout=60000)
+
+            def far_enough():
+                m = TIME_LINE.search(_time_line(pa))
+                return m is not None and int(m.group(1)) >= 0.3 * int(m.group(2))
+            _wait_until(pa, far_enough, what="the player at 30 % of the arc")
+            pa.get_by_role("button", name="‖ Pause").click()
+            pa.get_by_role("button", name="▶ Play").wait_for(timeout=60000)
+            lines = [_time_line(pa)]
+
+            def stopped():
+                lines.append(_time_line(pa))
+                return lines[-1] == lines[-2]
+            _wait_until(pa, lambda: (pa.wait_for_timeout(1000), stopped())[1], what="the player paused")
             pa.wait_for_timeout(2000)
-            img2 = _frame_image(el_a, art / "viz3d_t_end.png")
+            img2 = _frame_image(el_a, art / "viz3d_t_later.png")
             still, moved = _changed_fraction(img0, img1), _changed_fraction(img1, img2)
-            # measured here: still 0.0, moved about 0.01-0.03 of the pixels
             assert moved > 0.002 and moved > 10 * still, (still, moved)
             # page B never received page A's spacecraft
+            fb.get_by_role("button", name="Expand panel").click()
+            _wait_until(pb, lambda: "Scene tree" in _scene_tree_text(fb), what="B's scene tree")
             pb.wait_for_timeout(1000)
             pb.screenshot(path=str(art / "viz3d_other_session.png"))
             assert "spacecraft" not in _scene_tree_text(fb)

@@ -30,13 +30,15 @@ from workbench.viz.scene import (
 #: the player's speeds: grid points advanced per tick of :data:`PLAY_PERIOD_MS`
 SPEEDS = {"1×": 1, "2×": 2, "5×": 5, "10×": 10}
 PLAY_PERIOD_MS = 250
-PLAY_LABEL, PAUSE_LABEL = "▶ Play", "⏸ Pause"
+PLAY_LABEL, PAUSE_LABEL = "▶ Play", "‖ Pause"
 NO_SCENE = "No attitude yet: run a fit."
 #: the panel-colour choice: the active button solid, the other outlined
+#: (!important: the design's own button rules are more specific)
 TOGGLE_CSS = """
-:host .bk-btn-group .bk-btn { border: 2px solid #1f5fa8; background: #ffffff; color: #1f5fa8; }
-:host .bk-btn-group .bk-btn.bk-active { background: #1f5fa8; color: #ffffff; font-weight: 600;
-  box-shadow: none; }
+.bk-btn-group .bk-btn { border: 2px solid #1f5fa8 !important; background: #ffffff !important;
+  color: #1f5fa8 !important; }
+.bk-btn-group .bk-btn.bk-active { background: #1f5fa8 !important; color: #ffffff !important;
+  font-weight: 600; box-shadow: none !important; }
 """
 
 
@@ -44,19 +46,21 @@ def legend_html(entries):
     """The legend of ``entries`` (:class:`workbench.viz.scene.LegendEntry`) as HTML."""
     rows = []
     for e in entries:
+        label = html.escape(e.label)
         if e.scale:
             stops = ", ".join(f"rgb{c}" for c in e.colors)
-            swatch = (f'<span class="sw scale" style="background:linear-gradient(to right, {stops})"></span>'
-                      f'<span class="ends">{html.escape(e.low)} … {html.escape(e.high)}</span>')
+            swatch = f'<span class="sw scale" style="background:linear-gradient(to right, {stops})"></span>'
+            label += f' <span class="ends">({html.escape(e.low)} … {html.escape(e.high)})</span>'
         else:
             swatch = "".join(f'<span class="sw" style="background:rgb{c}"></span>' for c in e.colors)
-        rows.append(f'<li data-key="{e.key}">{swatch}<span class="lab">{html.escape(e.label)}</span></li>')
+        rows.append(f'<li data-key="{e.key}"><span class="sws">{swatch}</span><span class="lab">{label}</span></li>')
     return ('<div class="legend3d" role="list" aria-label="legend of the 3-D view">'
             '<style>.legend3d ul{list-style:none;margin:0;padding:0;font-size:13px}'
-            '.legend3d li{margin:3px 0;display:flex;align-items:center;flex-wrap:wrap;gap:4px}'
+            '.legend3d li{margin:4px 0;display:flex;align-items:flex-start;gap:6px}'
+            '.legend3d .sws{flex:0 0 54px;display:flex;gap:2px}'
             '.legend3d .sw{display:inline-block;width:14px;height:14px;border:1px solid #555}'
-            '.legend3d .scale{width:80px}.legend3d .ends{font-size:11px;color:#444}'
-            '.legend3d .lab{margin-left:4px}</style>'
+            '.legend3d .scale{width:52px}.legend3d .ends{font-size:11px;color:#444;white-space:nowrap}'
+            '</style>'
             f'<ul>{"".join(rows)}</ul></div>')
 
 
@@ -81,24 +85,27 @@ class View3DTab(pn.viewable.Viewer):
         # the time slider steps through the model grid (index)
         self.w_time = pn.widgets.IntSlider(label="Time", start=0, end=1, value=0, disabled=True,
                                            sizing_mode="stretch_width", min_width=200)
-        self.w_back = pn.widgets.Button(label="⏮ Step back", width=110, disabled=True,
+        self.w_back = pn.widgets.Button(label="◀ Step back", width=110, disabled=True,
                                         description="one grid point earlier")
         self.w_play = pn.widgets.Button(label=PLAY_LABEL, width=100, disabled=True, color="primary",
                                         description="play through the arc (loops)")
-        self.w_forward = pn.widgets.Button(label="Step forward ⏭", width=130, disabled=True,
+        self.w_forward = pn.widgets.Button(label="Step forward ▶", width=130, disabled=True,
                                            description="one grid point later")
         self.w_speed = pn.widgets.Select(label="Speed", options=SPEEDS, value=1, width=80,
                                          description="grid points per step while playing")
         self.w_source3d = pn.widgets.RadioButtonGroup(options=["model", "measured"], value="model",
-                                                      width=200, stylesheets=[TOGGLE_CSS], visible=False)
+                                                      width=200, stylesheets=[TOGGLE_CSS], visible=False,
+                                                      css_classes=["panel-colours"])
         self.source_label = pn.pane.Markdown("Panel colours:", margin=(0, 5), visible=False)
         self.w_cameras = {k: pn.widgets.Button(label=label, width=92, disabled=True,
                                                description=f"camera: {label.lower()}")
                           for k, label in CAMERA_PRESETS.items()}
         self.legend = pn.pane.HTML("", sizing_mode="stretch_width")
         self.time_info = pn.pane.Markdown(NO_SCENE, margin=(0, 10))
+        # viser lays itself out for phones below 576 px: keep the scene wider
         self.view_frame = pn.pane.HTML("<p>The 3-D view starts with the served app.</p>",
-                                       sizing_mode="stretch_width", height=620)
+                                       sizing_mode="stretch_width", min_width=620, height=620,
+                                       styles={"flex": "1 1 620px"})
         self.w_time.param.watch(lambda e: self.guard(lambda: self.show_time(e.new)), "value")
         self.w_source3d.param.watch(lambda e: self.guard(lambda: self.set_source(e.new)), "value")
         self.w_back.on_click(lambda e: self.guard(lambda: self.step(-1)))
@@ -107,13 +114,14 @@ class View3DTab(pn.viewable.Viewer):
         for k, b in self.w_cameras.items():
             b.on_click(self._camera_action(k))
         side = pn.Column(pn.pane.Markdown("**Camera**", margin=(0, 5)),
-                         pn.Row(*self.w_cameras.values()),
+                         pn.FlexBox(*self.w_cameras.values(), flex_wrap="wrap"),
                          self.source_label, self.w_source3d,
                          pn.pane.Markdown("**Legend**", margin=(10, 5, 0, 5)), self.legend, width=300)
         self._layout = pn.Column(
             pn.Row(self.w_back, self.w_play, self.w_forward, self.w_time, self.w_speed,
                    sizing_mode="stretch_width"),
-            self.time_info, pn.Row(self.view_frame, side, sizing_mode="stretch_width"),
+            # the legend beside the scene, or below it if the page is too narrow: never over it
+            self.time_info, pn.FlexBox(self.view_frame, side, flex_wrap="wrap", sizing_mode="stretch_width"),
             sizing_mode="stretch_width")
 
     def __panel__(self):
