@@ -359,6 +359,233 @@ def test_app_wiring_live_best_result_and_time_player(server):
         view.close()
 
 
+# -- what the scene explains: legend, camera presets, viser's panel, clearing ---------------
+
+
+def _received(ws, want, timeout=30.0):
+    """The messages (dicts with ``"type"``) a raw viser client received, read
+    until ``want(messages)`` holds or ``timeout`` s pass.
+
+    Decoded as viser's client does (``viser.infra``'s wire format: two 8-byte
+    lengths, zstd-compressed msgpack, then raw buffers)."""
+    import msgspec
+    import zstandard
+    got = []
+    end = time.monotonic() + timeout
+    while not want(got) and time.monotonic() < end:
+        try:
+            raw = ws.recv(timeout=0.5)
+        except TimeoutError:
+            continue
+        n_inner = int.from_bytes(raw[0:8], "little")
+        n_comp = int.from_bytes(raw[8:16], "little")
+        inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + n_comp], max_output_size=n_inner)
+        got += msgspec.msgpack.decode(inner)["messages"]
+    return got
+
+
+def _rows(colors):
+    """The distinct RGB rows of a colour prop (one colour or one per item), in order."""
+    out = []
+    for c in np.asarray(colors).reshape(-1, 3):
+        if tuple(int(v) for v in c) not in out:
+            out.append(tuple(int(v) for v in c))
+    return tuple(out)
+
+
+def _of_type(messages, name):
+    return [m for m in messages if m["type"] == name]
+
+
+@pytest.fixture(scope="module")
+def gnss_data():
+    """Scene data of the GNSS demo case drawn at its true attitude (method G)."""
+    import json
+
+    from workbench.methods import build_gnss_problem
+    demo = ROOT / "data" / "gnss-demo" / "case.toml"
+    pr = build_gnss_problem(load_case(demo))
+    q = np.array(json.loads((demo.parent / "truth.json").read_text())["history"]["q"])
+    return viz3d.scene_data_from_problem(pr, q, None)
+
+
+def test_legend_names_what_each_method_draws_in_the_colours_viser_was_sent(server, result, gnss_data):
+    # truth: the colours in the props viser sends for each node (the handles'),
+    # and which nodes the scene of each method has
+    for data, root in ((viz3d.SceneData.from_result(result), "/leg_s"), (gnss_data, "/leg_g")):
+        sc = viz3d.AttitudeScene(server.scene, data, root=root)
+        try:
+            if data.los_t is not None:
+                # an epoch with tracked, untracked and hidden satellites in view
+                k = int(np.argmax([(t & u).any() + (~t & u).any() + (~u).any() for t, u in
+                                   zip(data.los_tracked, data.los_usable, strict=True)]))
+                sc.set_time(data.los_t[k])
+            legend = {e.key: e for e in viz3d.legend_entries(data, "model")}
+            h = sc.handles
+            assert legend["nadir"].colors == _rows(h["nadir"].colors)
+            assert legend["earth"].colors == (tuple(h["earth"].color),)
+            assert legend["bus"].colors == (tuple(h["bus"].color),)
+            assert legend["body_axes"].colors == _rows(h["body_axes"].colors)
+            assert legend["orbital_axes"].colors == _rows(h["orbital_axes"].colors)
+            (sun_rgb,) = _rows(h["sun"].colors)
+            assert sun_rgb in legend.get("sun", legend.get("sun_eclipse")).colors
+            if data is gnss_data:
+                # no panel currents: grey panels, no colour scale; the antenna and lines of sight
+                assert "panels" not in legend and legend["panels_no_data"].colors == (viz3d.NO_DATA_RGB,)
+                assert all(tuple(h[f"panel_{i}"].color) == viz3d.NO_DATA_RGB for i in range(len(data.panels)))
+                assert legend["antenna"].colors == _rows(h["antenna"].colors)
+                assert legend["antenna_cone"].colors == (tuple(h["antenna_cone"].color),)
+                drawn = set(_rows(h["gnss_los"].colors))
+                assert drawn == {legend["los_tracked"].colors[0], legend["los_untracked"].colors[0]}
+                assert _rows(h["gnss_los_hidden"].colors) == legend["los_hidden"].colors
+            else:
+                assert not {"antenna", "antenna_cone", "los_tracked", "los_untracked", "los_hidden"} & set(legend)
+                assert "antenna" not in h and "gnss_los" not in h
+                # the scale's ends are the colours of no current and of imax on the plates' colormap
+                imax = float(np.max(data.imax_a))
+                scale = legend["panels"]
+                assert scale.scale and "model current" in scale.label and scale.high == f"{imax:.2f} A"
+                assert scale.colors[0] == tuple(int(c) for c in viz3d.map_colors([0.0], 0, imax)[0])
+                assert scale.colors[-1] == tuple(int(c) for c in viz3d.map_colors([imax], 0, imax)[0])
+                plates = {tuple(h[f"panel_{i}"].color) for i in range(len(data.panels))}
+                lo, hi = _luminance(scale.colors[0]), _luminance(scale.colors[-1])
+                assert all(lo - 1 <= _luminance(c) <= hi + 1 for c in plates if c != viz3d.NO_DATA_RGB)
+                assert "measured current" in {e.key: e for e in viz3d.legend_entries(data, "measured")}[
+                    "panels"].label
+        finally:
+            sc.remove()
+
+
+def test_connected_client_gets_viser_control_panel_minimised(server):
+    # truth: the messages a client receives (decoded as viser's client does);
+    # viser's CONTROL_PANEL_ID names its main control panel
+    from viser._gui_handles import CONTROL_PANEL_ID
+    view = viz3d.SessionView(server)
+    ws = _connect(view)
+    try:
+        msgs = _received(ws, lambda m: _of_type(m, "GuiSetPanelCollapsedMessage")
+                         and _of_type(m, "ThemeConfigurationMessage"))
+        collapsed = [m for m in _of_type(msgs, "GuiSetPanelCollapsedMessage") if m["uuid"] == CONTROL_PANEL_ID]
+        assert collapsed and collapsed[-1]["collapsed"] is True
+        theme = _of_type(msgs, "ThemeConfigurationMessage")[-1]
+        assert theme["show_logo"] is False and theme["show_share_button"] is False
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
+def _angle(u, v):
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    return float(np.arccos(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v), -1.0, 1.0)))
+
+
+def test_camera_presets_put_the_client_camera_on_the_scene_geometry(server, result):
+    # truth: the arc's Sun direction and nadir at the cursor, the drawn Earth
+    # (a sphere of radius rho at distance D, seen under asin(rho / d)) and the
+    # field of view the client reported (1 rad, see _connect)
+    view = viz3d.SessionView(server)
+    view.set_data(result)
+    ws = _connect(view)
+    try:
+        assert _wait(lambda: len(view.scenes) == 1 and None not in view.scenes.values())
+        i = len(result.t) // 3
+        view.set_time(result.t[i])
+        (cid,) = view.scenes
+        cam = server.get_clients()[cid].camera
+        view.set_camera("sun")
+        sun = result.problem.arc.sun_O[i]
+        np.testing.assert_allclose(cam.look_at, 0.0, atol=1e-12)
+        np.testing.assert_allclose(cam.position / np.linalg.norm(cam.position), sun, atol=1e-6)
+        assert abs(cam.up_direction @ sun) < 0.95        # a usable up vector
+        # what the client itself was sent: the same position
+        sent = _received(ws, lambda m: any(np.allclose(x["position"], cam.position)
+                                           for x in _of_type(m, "SetCameraPositionMessage")))
+        assert any(np.allclose(x["position"], cam.position) for x in _of_type(sent, "SetCameraPositionMessage"))
+        view.set_camera("nadir")
+        (sc,) = view.scenes.values()
+        earth = np.asarray(sc.handles["earth"].position, float)
+        # from above: the camera looks down the nadir, through the body, at the Earth
+        assert _angle(cam.look_at - cam.position, earth) < 1e-6
+        assert np.linalg.norm(cam.position) > 1.0 and np.allclose(cam.look_at, 0.0)
+        view.set_camera("earth")
+        rho, half_fov = sc.handles["earth"].radius, 0.5 * 1.0
+        axis = cam.look_at - cam.position
+        to_earth = earth - cam.position
+        # the whole disc and the body inside the field of view
+        assert _angle(axis, to_earth) + np.arcsin(rho / np.linalg.norm(to_earth)) < half_fov
+        assert _angle(axis, -cam.position) < half_fov
+        with pytest.raises(ValueError, match="camera preset"):
+            view.set_camera("moon")
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
+def test_tab_clear_empties_the_scene_disables_the_player_and_says_why(server, result):
+    # truth: the client's own node registry and the widgets' state
+    from workbench.app.view3d_tab import View3DTab
+    tab = View3DTab(lambda fn: fn())
+    tab.view = view = viz3d.SessionView(server)
+    ws = _connect(view)
+    try:
+        assert _wait(lambda: len(view.scenes) == 1)
+        tab.set_data(result)
+        (cid,) = view.scenes
+        client_scene = server.get_clients()[cid].scene
+        assert "/spacecraft" in client_scene._handle_from_node_name
+        tab.w_time.value = 7
+        tab.toggle_play()
+        tab.clear("Another case is loaded.")
+        assert "/spacecraft" not in client_scene._handle_from_node_name
+        assert tab.time_info.object == "Another case is loaded."
+        assert not tab.playing and tab.w_play.label == "▶ Play"
+        controls = (tab.w_time, tab.w_play, tab.w_back, tab.w_forward, *tab.w_cameras.values())
+        assert all(w.disabled for w in controls)
+        assert tab.legend.object == "" and not tab.w_source3d.visible
+        assert tab.times is None and tab.w_time.value == 0
+        tab.step(1)                     # the player does nothing without a scene
+        assert tab.w_time.value == 0
+        # the next data draws again
+        tab.set_data(result)
+        assert "/spacecraft" in client_scene._handle_from_node_name
+        assert not any(w.disabled for w in controls)
+    finally:
+        ws.close()
+        _wait(lambda: not view.scenes)
+        view.close()
+
+
+def test_tab_player_is_labelled_steps_loops_and_plays_at_the_chosen_speed(result, gnss_data):
+    # truth: the grid index the scene is at (w_time) after each action
+    from workbench.app.view3d_tab import View3DTab
+    tab = View3DTab(lambda fn: fn())
+    for w in (tab.w_back, tab.w_play, tab.w_forward, tab.w_time, tab.w_speed, *tab.w_cameras.values()):
+        assert w.label.strip()               # visible text on every control
+    tab.set_data(result)
+    n = len(result.t)
+    assert tab.w_time.end == n - 1 and not tab.w_time.disabled
+    tab.step(-1)
+    assert tab.w_time.value == n - 1          # back from the start loops to the end
+    tab.step(1)
+    assert tab.w_time.value == 0
+    tab.w_speed.value = 5
+    tab.toggle_play()
+    assert tab.playing and tab.w_play.label == "‖ Pause"
+    tab._tick()                               # what the periodic callback runs
+    assert tab.w_time.value == 5
+    tab.toggle_play()
+    assert not tab.playing and tab.w_play.label == "▶ Play"
+    assert f"of {result.t[-1]:.0f} s" in tab.time_info.object
+    # the panel-colour choice: shown with panel currents, hidden for method G
+    assert tab.w_source3d.visible
+    assert 'data-key="panels"' in tab.legend.object
+    tab.set_data(gnss_data)
+    assert not tab.w_source3d.visible
+    assert 'data-key="los_tracked"' in tab.legend.object and 'data-key="panels"' not in tab.legend.object
+
+
 BROWSER_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 
@@ -392,11 +619,29 @@ def _scene_tree_text(frame):
     return frame.evaluate("() => document.body.innerText")
 
 
+TIME_LINE = re.compile(r"t = (\d+) s .* of (\d+) s")
+
+
+def _wait_until(pg, cond, timeout_s=60.0, what="a state"):
+    """Poll ``cond()`` until it holds (the machine may be loaded: a generous deadline)."""
+    end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        pg.wait_for_timeout(250)
+
+
+def _time_line(pg):
+    return pg.get_by_text(TIME_LINE).first.inner_text()
+
+
 @pytest.mark.browser
-def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
+def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_scenes(panel_server):
     # truth: the browser's own WebGL2 context on viser's canvas inside the
-    # app's iframe (Debian chromium, SwiftShader), not pixels; and viser's
-    # scene-tree panel of each page (what that browser was sent)
+    # app's iframe (Debian chromium, SwiftShader); the layout boxes the browser
+    # computed (legend beside the scene) and its computed styles (the active
+    # panel-colour button solid); viser's own control panel (minimised, its
+    # scene tree shown only once opened: what that browser was sent); pixels
+    # of the iframe change when a camera preset or the time moves the view
     chromium = Path("/usr/bin/chromium")
     if not chromium.exists():
         pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")
@@ -408,6 +653,8 @@ def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
         try:
             pa = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
             pb = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
+            for pg in (pa, pb):
+                pg.set_default_timeout(90000)
             el_a, fa = _open_3d_tab(pa, panel_server["url"])
             _, fb = _open_3d_tab(pb, panel_server["url"])
             assert "?websocket=ws%3A%2F%2F127.0.0.1%3A" in el_a.get_attribute("src")
@@ -417,6 +664,10 @@ def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
                 const gl = c.getContext('webgl2');
                 return gl !== null && typeof gl.getParameter === 'function'; }""")
             assert ok
+            # viser's control panel is minimised: its open button shows, its scene tree does not
+            for f in (fa, fb):
+                f.get_by_role("button", name="Expand panel").wait_for(timeout=60000)
+                assert "Scene tree" not in _scene_tree_text(f)
             # a short fit in page A only
             pa.get_by_text("3 · Fit settings").first.click()
             for label, value in {"Population": 20, "Max generations": 5, "Min generations": 0,
@@ -427,32 +678,73 @@ def test_app_3d_tab_webgl2_canvas_and_separate_session_scenes(panel_server):
             pa.get_by_role("button", name="▶ Run fit").click()
             pa.get_by_text("See the Result tab").first.wait_for(timeout=120000)
             pa.get_by_text("3-D view", exact=True).first.click()
-            pa.get_by_text(re.compile(r"of \d+ s")).first.wait_for(timeout=30000)   # the player knows the arc
-            end = time.monotonic() + 30
-            while "spacecraft" not in _scene_tree_text(fa) and time.monotonic() < end:
-                pa.wait_for_timeout(300)
+            pa.get_by_text(TIME_LINE).first.wait_for(timeout=60000)   # the player knows the arc
+            # the legend, never over the scene (below it at 1280 px: viser needs 576 px or more)
+            legend = pa.locator(".legend3d").first
+            legend.get_by_text("Sun direction").first.wait_for(timeout=60000)
+            for text in ("nadir", "Earth", "body axes", "solar panels: model current"):
+                assert legend.get_by_text(text).first.is_visible(), text
+            assert legend.get_by_text("antenna").count() == 0          # method S draws no antenna
+            lb, fbox = legend.bounding_box(), el_a.bounding_box()
+            assert lb["x"] >= fbox["x"] + fbox["width"] - 1 or lb["y"] >= fbox["y"] + fbox["height"] - 1, \
+                (lb, fbox)
+            # the active panel colour is the solid button, the other one outlined (white)
+            bg = {name: pa.locator(".panel-colours .bk-btn", has_text=name).first.evaluate(
+                "e => getComputedStyle(e).backgroundColor") for name in ("model", "measured")}
+            assert bg["model"] == "rgb(31, 95, 168)" and bg["measured"] == "rgb(255, 255, 255)", bg
+            # every player control is labelled
+            for name in ("◀ Step back", "▶ Play", "Step forward ▶"):
+                assert pa.get_by_role("button", name=name).is_visible(), name
+            assert pa.get_by_label("Speed").is_visible()
+            # each camera preset moves the view the browser draws
+            pa.wait_for_timeout(1500)
+            for name, key in (("Nadir view", "nadir"), ("Whole Earth", "earth"), ("Sun view", "sun")):
+                before = _frame_image(el_a, art / "viz3d_before_preset.png")
+                pa.get_by_role("button", name=name).click()
+                _wait_until(pa, lambda before=before, key=key: _changed_fraction(
+                    before, _frame_image(el_a, art / f"viz3d_preset_{key}.png")) > 0.01, what=name)
+            pa.wait_for_timeout(1500)
+            pa.screenshot(path=str(art / "viz3d_tab_1280x800.png"))
+            pa.set_viewport_size({"width": 1920, "height": 1080})
+            pa.wait_for_timeout(2500)
+            pa.screenshot(path=str(art / "viz3d_tab_1920x1080.png"))
+            lb, fbox = legend.bounding_box(), el_a.bounding_box()
+            assert lb["x"] >= fbox["x"] + fbox["width"] - 1, (lb, fbox)      # beside it, with room
+            pa.set_viewport_size({"width": 1280, "height": 800})
+            # viser's panel opens on request and lists page A's spacecraft
+            fa.get_by_role("button", name="Expand panel").click()
+            _wait_until(pa, lambda: "spacecraft" in _scene_tree_text(fa), what="A's scene tree")
             pa.wait_for_timeout(1500)
             pa.screenshot(path=str(art / "viz3d_tab_after_fit.png"))
-            assert "spacecraft" in _scene_tree_text(fa)
             # the player moves the attitude the browser draws: the camera and the
             # scene are static, so the iframe's image changes only when the body
             # turns (and its panels recolour). Control: two frames without a move.
             img0 = _frame_image(el_a, art / "viz3d_t0.png")
             pa.wait_for_timeout(1000)
             img1 = _frame_image(el_a, art / "viz3d_t0_again.png")
-            before = pa.get_by_text(re.compile(r"of \d+ s")).first.inner_text()
-            pa.locator("button.last").first.click()
-            end = time.monotonic() + 30
-            while pa.get_by_text(re.compile(r"of \d+ s")).first.inner_text() == before and \
-                    time.monotonic() < end:
-                pa.wait_for_timeout(200)
-            assert pa.get_by_text(re.compile(r"of \d+ s")).first.inner_text() != before
+            pa.get_by_label("Speed").select_option("10×")
+            pa.get_by_role("button", name="▶ Play").click()
+            pa.get_by_role("button", name="‖ Pause").wait_for(timeout=60000)
+
+            def far_enough():
+                m = TIME_LINE.search(_time_line(pa))
+                return m is not None and int(m.group(1)) >= 0.3 * int(m.group(2))
+            _wait_until(pa, far_enough, what="the player at 30 % of the arc")
+            pa.get_by_role("button", name="‖ Pause").click()
+            pa.get_by_role("button", name="▶ Play").wait_for(timeout=60000)
+            lines = [_time_line(pa)]
+
+            def stopped():
+                lines.append(_time_line(pa))
+                return lines[-1] == lines[-2]
+            _wait_until(pa, lambda: (pa.wait_for_timeout(1000), stopped())[1], what="the player paused")
             pa.wait_for_timeout(2000)
-            img2 = _frame_image(el_a, art / "viz3d_t_end.png")
+            img2 = _frame_image(el_a, art / "viz3d_t_later.png")
             still, moved = _changed_fraction(img0, img1), _changed_fraction(img1, img2)
-            # measured here: still 0.0, moved about 0.01-0.03 of the pixels
             assert moved > 0.002 and moved > 10 * still, (still, moved)
             # page B never received page A's spacecraft
+            fb.get_by_role("button", name="Expand panel").click()
+            _wait_until(pb, lambda: "Scene tree" in _scene_tree_text(fb), what="B's scene tree")
             pb.wait_for_timeout(1000)
             pb.screenshot(path=str(art / "viz3d_other_session.png"))
             assert "spacecraft" not in _scene_tree_text(fb)
