@@ -251,8 +251,6 @@ class ReconApp(pn.viewable.Viewer):
             self._show_session()
             raise
         self._clear_error()
-        # an old fit is never shown as the new case's
-        self.view3d.clear("No attitude of this case yet: run a fit.")
         self._show_session()
 
     def _show_session(self):
