@@ -7,7 +7,7 @@ import pandas as pd
 import panel as pn
 from bokeh.models import BoxAnnotation
 
-from workbench.app.panes import FIG_KEY, grid, hide_legends
+from workbench.app.panes import FIG_KEY, grid, hide_legends, sky_grid
 from workbench.core.errors import InputError
 from workbench.viz.figures import currents_figures, gnss_data_figures
 
@@ -53,7 +53,7 @@ class DataTab(pn.viewable.Viewer):
     def _show_currents(self, pr, columns):
         """Method S: raw samples and the smoothed series on the model grid, per panel."""
         figs = currents_figures(pr.samples.t, pr.y_raw, columns, t_grid=pr.arc.t,
-                                y_smooth=pr.y, width=375, height=200)
+                                y_smooth=pr.y, width=340, height=240)
         hide_legends(figs)
         self.data_plots.objects = [pn.pane.Markdown("#### Raw samples and the smoothed series (model grid)"),
                                    pn.pane.Markdown(FIG_KEY, styles={"font-size": "12px"}),
@@ -61,11 +61,12 @@ class DataTab(pn.viewable.Viewer):
 
     def _show_gnss(self, pr):
         """Method G: lines of sight around the estimated axis, the per-epoch axis estimates."""
-        sky, (fc, fn) = gnss_data_figures(pr, width=750)
+        sky, (fc, fn) = gnss_data_figures(pr)
         self.data_plots.objects = [
             pn.pane.Markdown("#### Lines of sight around the estimated antenna axis "
-                             "(green tracked, grey not tracked, red behind the Earth; dashed: the cone)"),
-            pn.GridBox(*[pn.pane.Bokeh(f) for f in sky], ncols=2),
+                             "(green tracked, grey not tracked, red behind the Earth; dashed: the cone; "
+                             "grey rings: elevation above the antenna's horizon)"),
+            sky_grid(sky),
             pn.pane.Markdown("#### Per-epoch antenna-axis estimates"), pn.pane.Bokeh(fc), pn.pane.Bokeh(fn)]
 
     def _show_tumbler(self, tel, session, arc):
@@ -74,7 +75,7 @@ class DataTab(pn.viewable.Viewer):
         a = arc.t0_s - t0
         b = a + float(arc.t[-1])
         figs = currents_figures(np.asarray(tel.t_s, float) - t0, np.asarray(tel.currents, float),
-                                list(tel.columns), width=375, height=200)
+                                list(tel.columns), width=340, height=240)
         hide_legends(figs)
         for f, dead in zip(figs, session.dead, strict=True):
             f.add_layout(BoxAnnotation(left=a / 60.0, right=b / 60.0, fill_color="#1f77b4", fill_alpha=0.15))

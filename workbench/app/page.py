@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 import traceback
+from datetime import UTC, datetime
 from pathlib import Path
 
 import panel as pn
@@ -24,6 +25,7 @@ from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, bundled_c
 from workbench.app.data_tab import DataTab
 from workbench.app.fit_session import FitSession
 from workbench.app.fit_tab import LiveFitTab
+from workbench.app.help_tab import HelpTab
 from workbench.app.result_tab import ResultTab
 from workbench.app.serving import (
     app_logger,
@@ -102,6 +104,8 @@ class ReconApp(pn.viewable.Viewer):
         self.result_tab = ResultTab(self.session)
         self.view3d = View3DTab(self.guard)
         self.campaign = CampaignTab(lambda: self.session.case, self.guard, self.show_error, self.loop)
+        self.help_tab = HelpTab()
+        self.started_utc = None     # the start of the last run (the Result tab's header)
         for part, names in WIDGETS.items():
             for name in names:
                 setattr(self, name, getattr(getattr(self, part), name))
@@ -124,7 +128,8 @@ class ReconApp(pn.viewable.Viewer):
             self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card,
             sizing_mode="stretch_width")
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
-                            ("3-D view", self.view3d), ("Campaign", self.campaign), dynamic=False,
+                            ("3-D view", self.view3d), ("Campaign", self.campaign),
+                            ("Help", self.help_tab), dynamic=False,
                             sizing_mode="stretch_width")
         # scrolls itself, so a tab switch can also scroll back to the top
         self.main = pn.Column(pn.Row(self.alert, self.w_dismiss, sizing_mode="stretch_width"), self.tabs,
@@ -229,6 +234,7 @@ class ReconApp(pn.viewable.Viewer):
         self.settings.mark_applied()
         # Bokeh models are only changed on the session's loop (document locked)
         self.fit_tab.begin(self.loop)
+        self.started_utc = datetime.now(UTC)
         self.session.start(notify=self._notify)
         self.fit_tab.started(self.session.per_stage_progress)
         self._set_running(True)
@@ -308,7 +314,7 @@ class ReconApp(pn.viewable.Viewer):
         self.set_status()
 
     def _show_result_tab(self, r):
-        self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r))
+        self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r), started_utc=self.started_utc)
         self._show_tab(2)
 
     def _time_figures(self, figs, r):

@@ -17,14 +17,22 @@ def si_to_case(name, v):
 
 
 def grid(figs, ncols=2):
-    """Figures in a Panel grid (a Bokeh gridplot built in a hidden tab renders empty)."""
-    return pn.GridBox(*[pn.pane.Bokeh(f) for f in figs], ncols=ncols)
+    """Figures in a Panel grid that stretches with the page (a Bokeh gridplot
+    built in a hidden tab renders empty); the figures stretch with their cells."""
+    return pn.GridBox(*[pn.pane.Bokeh(f) for f in figs], ncols=ncols, sizing_mode="stretch_width")
+
+
+def sky_grid(figs):
+    """Square sky plots side by side, as many a row as the page is wide."""
+    return pn.FlexBox(*[pn.pane.Bokeh(f) for f in figs], flex_wrap="wrap", sizing_mode="stretch_width")
 
 
 def hide_legends(figs):
+    """Take the legends off figures whose key is given as text (so they take no room either)."""
+    from bokeh.models import Legend
     for f in figs:
-        for legend in f.legend:
-            legend.visible = False
+        for side in ("center", "above", "below", "left", "right"):
+            setattr(f, side, [m for m in getattr(f, side) if not isinstance(m, Legend)])
 
 
 def panel_scales_html(panels):
@@ -39,16 +47,6 @@ def panel_scales_html(panels):
     return ("<p style='margin-top:0'>Per-panel peak currents (scale factors, solved with each candidate) "
             "and zero offsets, mA:</p><table style='border-collapse:collapse' border='1' cellpadding='4'>"
             f"<tr><th>panel</th><th>imax</th><th>1-sigma</th><th>offset</th><th></th></tr>{rows}</table>")
-
-
-def truth_html(truth):
-    """The case's ``[truth]`` table (synthetic data), case-file units."""
-    rows = "".join(f"<tr><td>{html.escape(n)}</td><td style='text-align:right'>"
-                   f"{si_to_case(n, v):.6g}</td><td>{html.escape(PARAMETERS[n].unit)}</td></tr>"
-                   for n, v in truth.items())
-    return ("<p style='margin-top:0'>The case's <b>[truth]</b> (synthetic data):</p>"
-            "<table style='border-collapse:collapse' border='1' cellpadding='4'>"
-            f"<tr><th>parameter</th><th>truth</th><th>unit</th></tr>{rows}</table>")
 
 
 def best_html(best, names):

@@ -1,4 +1,10 @@
-"""The Result tab: the fitted parameters, measured vs model, the attitude, the downloads."""
+"""The Result tab: a header, the one results table, the method's plots, the downloads.
+
+The tab is in one of three states (:attr:`ResultTab.state`): ``"empty"`` (no
+result; downloads disabled), ``"current"`` (the result of the settings now
+in the sidebar) and ``"stale"`` (the settings changed since: the result
+stays, under a banner, and the downloads say they are of the previous run).
+"""
 
 import html
 import io
@@ -6,7 +12,7 @@ import io
 import numpy as np
 import panel as pn
 
-from workbench.app.panes import FIG_KEY, grid, hide_legends, panel_scales_html, truth_html
+from workbench.app.panes import FIG_KEY, grid, hide_legends, panel_scales_html, sky_grid
 from workbench.methods import method_of_result
 from workbench.viz.figures import (
     attitude_figures,
@@ -14,14 +20,15 @@ from workbench.viz.figures import (
     currents_figures,
     gnss_data_figures,
     residual_figure,
+    result_header_html,
     summary_html,
 )
 
-
-def _head(r):
-    kind = "success" if r.floor_reached and not r.cancelled else "warning"
-    return pn.pane.Alert(f"{'Stopped by the user: ' if r.cancelled else ''}{html.escape(r.message)}",
-                         alert_type=kind, sizing_mode="stretch_width")
+#: What the tab shows before the first result.
+NO_RESULT = "No result yet: run a fit."
+#: The download buttons' labels (a stale result's get :data:`PREVIOUS` appended).
+LABELS = {"json": "Result JSON", "csv": "Attitude history CSV", "toml": "Case TOML (reproduce)"}
+PREVIOUS = " (previous run)"
 
 
 class ResultTab(pn.viewable.Viewer):
@@ -30,46 +37,83 @@ class ResultTab(pn.viewable.Viewer):
 
     def __init__(self, session, **params):
         super().__init__(**params)
-        self.result_pane = pn.Column(pn.pane.Markdown("No result yet: run a fit."), sizing_mode="stretch_width")
+        self._state = "empty"
+        self.banner = pn.pane.Alert("", alert_type="warning", visible=False, sizing_mode="stretch_width")
+        self.result_pane = pn.Column(pn.pane.Markdown(NO_RESULT), sizing_mode="stretch_width")
         self.w_dl_json = pn.widgets.FileDownload(callback=lambda: io.StringIO(session.result_json()),
-                                                 filename="result.json", label="Result JSON",
-                                                 color="success", width=180, disabled=True)
+                                                 filename="result.json", label=LABELS["json"],
+                                                 color="success", width=240, disabled=True)
         self.w_dl_csv = pn.widgets.FileDownload(callback=lambda: io.StringIO(session.history_csv()),
-                                                filename="attitude_history.csv", label="Attitude history CSV",
-                                                color="success", width=200, disabled=True)
+                                                filename="attitude_history.csv", label=LABELS["csv"],
+                                                color="success", width=260, disabled=True)
         self.w_dl_toml = pn.widgets.FileDownload(callback=lambda: io.StringIO(session.case_toml()),
-                                                 filename="case.toml", label="Case TOML (reproduce)",
-                                                 color="success", width=200, disabled=True)
-        self._layout = pn.Column(pn.Row(self.w_dl_json, self.w_dl_csv, self.w_dl_toml), self.result_pane,
+                                                 filename="case.toml", label=LABELS["toml"],
+                                                 color="success", width=260, disabled=True)
+        self._downloads = {"json": self.w_dl_json, "csv": self.w_dl_csv, "toml": self.w_dl_toml}
+        self._layout = pn.Column(self.banner, pn.Row(*self._downloads.values()), self.result_pane,
                                  sizing_mode="stretch_width")
 
     def __panel__(self):
         return self._layout
 
-    def show(self, r, with_time=None):
-        """Show result ``r``. ``with_time(figs)`` is called with the figures that
-        get a time cursor, before the page shows them."""
-        if method_of_result(r).name == "gnss":
-            self._show_gnss(r, with_time)
-        else:
-            self._show_currents(r, with_time)
-        for w in (self.w_dl_json, self.w_dl_csv, self.w_dl_toml):
-            w.disabled = False
+    @property
+    def state(self):
+        """``"empty"``, ``"current"`` or ``"stale"``."""
+        return self._state
 
-    def _show_currents(self, r, with_time):
+    def _set_state(self, state, banner=""):
+        self._state = state
+        self.banner.object = banner
+        self.banner.visible = bool(banner)
+        for key, w in self._downloads.items():
+            w.disabled = state == "empty"
+            w.label = LABELS[key] + (PREVIOUS if state == "stale" else "")
+
+    def show(self, r, with_time=None, started_utc=None):
+        """Show result ``r`` (the current one: no banner, downloads enabled).
+
+        ``with_time(figs)`` is called with the figures that get a time
+        cursor, before the page shows them; ``started_utc`` (a timezone-aware
+        datetime or None) is the run's start, shown in the header.
+        """
+        head = pn.pane.HTML(result_header_html(r, started_utc), sizing_mode="stretch_width")
+        if method_of_result(r).name == "gnss":
+            self._show_gnss(r, with_time, head)
+        else:
+            self._show_currents(r, with_time, head)
+        self._set_state("current")
+
+    def mark_stale(self, reason):
+        """Keep the result, under a banner: the settings changed since its run (``reason``: what changed)."""
+        if self._state == "empty":
+            return
+        self._set_state("stale", f"**Settings changed since this run:** {html.escape(reason)}. "
+                                 "Run the fit again. (The result and the downloads below are of the previous run.)")
+
+    def clear(self, reason=NO_RESULT):
+        """No result: the message ``reason`` instead, downloads disabled."""
+        self.result_pane.objects = [pn.pane.Markdown(html.escape(reason))]
+        self._set_state("empty")
+
+    def _table(self, r, extra=()):
+        return [pn.pane.Markdown("### Estimated parameters (case-file units; hover a name for its meaning)"),
+                pn.Row(pn.pane.HTML(summary_html(r), min_width=420, sizing_mode="stretch_width",
+                                    max_width=1100), *extra, sizing_mode="stretch_width")]
+
+    def _show_currents(self, r, with_time, head):
         """Method S and the free tumbler: measured vs model per panel, residuals, attitude."""
         pr = getattr(r, "problem", None)
         cols = r.case.panel_columns
-        conv = convergence_figure(r.history, width=750)
+        conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit)
         extra, key, frame = [], FIG_KEY, ""
         if pr is not None:      # method S: the samples, their smoothed series on the model grid
             t_raw, y_raw, model_raw = pr.samples.t, pr.y_raw, r.model_raw
             figs = currents_figures(t_raw, y_raw, cols, t_grid=pr.arc.t, y_smooth=pr.y,
-                                    t_model=r.t, y_model=r.model_grid, width=375, height=200)
+                                    t_model=r.t, y_model=r.model_grid, width=340, height=240)
         else:                   # the free tumbler (its ArcFit): the arc's samples as read, the model at them
             f = r.fit
             t_raw, y_raw, model_raw = f.t, f.y, f.model
-            figs = currents_figures(t_raw, y_raw, cols, t_model=f.t, y_model=f.model, width=375, height=200)
+            figs = currents_figures(t_raw, y_raw, cols, t_model=f.t, y_model=f.model, width=340, height=240)
             key = "Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model"
             frame = " (body relative to the Sun frame: the Sun on +Y, the rotation about it fixed, psi = 0)"
             conv.title.text = "convergence: J at the end of each continuation stage"
@@ -78,18 +122,13 @@ class ResultTab(pn.viewable.Viewer):
         for j, fig in enumerate(figs):
             if not np.isfinite(y_raw[:, j]).any():
                 fig.title.text += " (no data)"
-        res = residual_figure(t_raw, y_raw - model_raw, cols, width=750)
-        fa, fw = attitude_figures(r.t, r.q, r.omega_B, width=750)
+        res = residual_figure(t_raw, y_raw - model_raw, cols)
+        fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         hide_legends(figs)
         if with_time is not None:
             with_time(list(figs) + [res, fa, fw])
-        summary = [pn.pane.HTML(summary_html(r), width=480)] + extra
-        if r.case.truth:
-            summary.append(pn.pane.HTML(truth_html(r.case.truth), width=260))
         self.result_pane.objects = [
-            _head(r),
-            pn.pane.Markdown("### Estimated parameters (case-file units, 1-sigma)"),
-            pn.Row(*summary),
+            head, *self._table(r, extra),
             pn.pane.Markdown("### Measured vs model currents per panel"),
             pn.pane.Markdown(key, styles={"font-size": "12px"}),
             grid(figs),
@@ -99,18 +138,18 @@ class ResultTab(pn.viewable.Viewer):
             pn.pane.Bokeh(conv),
         ]
 
-    def _show_gnss(self, r, with_time):
+    def _show_gnss(self, r, with_time, head):
         """Method G: the axis estimates vs the fitted axis, sky plots."""
-        sky, (fc, fn) = gnss_data_figures(r.problem, result=r, width=750)
-        fa, fw = attitude_figures(r.t, r.q, r.omega_B, width=750)
-        conv = convergence_figure(r.history, width=750)
+        sky, (fc, fn) = gnss_data_figures(r.problem, result=r)
+        fa, fw = attitude_figures(r.t, r.q, r.omega_B)
+        conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit)
         if with_time is not None:
             with_time([fc, fn, fa, fw])
         self.result_pane.objects = [
-            _head(r), pn.pane.Markdown("### Estimated parameters (case-file units, 1-sigma)"),
-            pn.pane.HTML(summary_html(r), width=600),
+            head, *self._table(r),
             pn.pane.Markdown("### Antenna axis: per-epoch estimates vs the fitted motion"),
             pn.pane.Bokeh(fc), pn.pane.Bokeh(fn),
-            pn.pane.Markdown("### Lines of sight around the fitted antenna axis (azimuth 0: body X)"),
-            pn.GridBox(*[pn.pane.Bokeh(f) for f in sky], ncols=2),
+            pn.pane.Markdown("### Lines of sight around the fitted antenna axis (azimuth 0: body X; "
+                             "rings: elevation above the antenna's horizon)"),
+            sky_grid(sky),
             pn.pane.Markdown("### Attitude history"), pn.pane.Bokeh(fa), pn.pane.Bokeh(fw), pn.pane.Bokeh(conv)]

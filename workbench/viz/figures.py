@@ -3,17 +3,23 @@
 Each function returns a Bokeh model built from library objects only
 (:class:`~workbench.methods.solar.SolarResult`, telemetry, resampled series), so the
 HTML report, the Panel app and the notebooks show the same figures.
+
+The time-series figures stretch with their container (``stretch=True``,
+``width`` then their minimum width), keep their legends outside the data
+area and carry a hover tool that reads time (min) and value with its unit.
 """
 
 from __future__ import annotations
 
 import html
 import math
+from dataclasses import dataclass
+from datetime import UTC
 from pathlib import Path
 
 import numpy as np
 from bokeh.layouts import column, gridplot
-from bokeh.models import ColumnDataSource, Div
+from bokeh.models import ColumnDataSource, Div, HoverTool, Legend, LinearAxis, Range1d
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 
@@ -22,18 +28,57 @@ from workbench.core.errors import InputError
 from workbench.core.forward import attitude_at
 from workbench.core.frames import attitude_matrix, euler_from_quaternion
 from workbench.io.atomic import write_text_atomic
-from workbench.io.case import PARAMETERS
-from workbench.methods.registry import GNSS, method_of_result
+from workbench.io.case import PARAMETERS, TUMBLER_PARAMETERS
+from workbench.methods.registry import GNSS, TUMBLER, method_of_result
 
 PANEL_COLORS = Category10_10
+#: The tools of the time-series figures (each adds its own hover tool).
+TOOLS = "pan,box_zoom,wheel_zoom,reset,save"
+#: Widest a stretching figure grows (px): wider lines are hard to read.
+MAX_WIDTH = 1800
+#: Narrowest a stretching figure shrinks (px), whatever its ``width``.
+MIN_WIDTH = 300
+#: Colour of numbers that must not be read as a converged fit's.
+GREY = "#8a8a8a"
 
 
 def _minutes(t):
     return np.asarray(t, dtype=float) / 60.0
 
 
+def _figure(width, height, stretch, **kw):
+    """A figure that stretches with its container (``width`` its minimum) or has ``width``."""
+    if stretch:
+        return figure(sizing_mode="stretch_width", height=height, min_width=min(width, MIN_WIDTH),
+                      max_width=MAX_WIDTH, **kw)
+    return figure(width=width, height=height, **kw)
+
+
+def _time_hover(f, value, unit, fmt="0.000", renderers="auto"):
+    """Hover: the series, its time in min and its value with ``unit`` (no index, no screen position)."""
+    suffix = f" {unit}" if unit else ""
+    tip = [("", "$name"), ("time", "@x{0.0} min"), (value, f"@y{{{fmt}}}{suffix}")]
+    f.add_tools(HoverTool(tooltips=tip, renderers=renderers))
+
+
+def _legend_outside(f, place="right", orientation="vertical"):
+    """Move the figure's legend from the data area to its side ``place``."""
+    items = [it for lg in f.legend for it in lg.items]
+    f.center = [c for c in f.center if not isinstance(c, Legend)]
+    if items:
+        f.add_layout(Legend(items=items, click_policy="hide", orientation=orientation,
+                            label_text_font_size="8pt", location="center" if place in ("right", "left")
+                            else "top_left"), place)
+
+
+def _j_label(unit):
+    """The J axis label for a method's ``J_unit`` (``""``: dimensionless)."""
+    unit = unit.replace("^2", "²")
+    return f"J, {unit}" if unit else "J (dimensionless)"
+
+
 def currents_figures(t_raw, y_raw, columns, t_grid=None, y_smooth=None, t_model=None,
-                     y_model=None, width=420, height=220, title_prefix=""):
+                     y_model=None, width=420, height=220, title_prefix="", stretch=True):
     """One figure per panel: raw samples, smoothed series and the model.
 
     Like the published Figs. 4 (raw and smoothed) and 5 (measured vs model).
@@ -48,6 +93,10 @@ def currents_figures(t_raw, y_raw, columns, t_grid=None, y_smooth=None, t_model=
         Smoothed series on the model grid.
     t_model, y_model : ndarray, optional
         Model currents.
+    width, height : int
+        Minimum width with ``stretch`` (else the width) and height, px.
+    stretch : bool
+        Stretch with the container.
 
     Returns
     -------
@@ -55,100 +104,226 @@ def currents_figures(t_raw, y_raw, columns, t_grid=None, y_smooth=None, t_model=
     """
     figs = []
     for j, name in enumerate(columns):
-        f = figure(width=width, height=height, title=f"{title_prefix}{name}",
-                   x_axis_label="time from start, min", y_axis_label="current, A",
-                   tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+        f = _figure(width, height, stretch, title=f"{title_prefix}{name}", min_border_left=60,
+                    x_axis_label="time from start, min", y_axis_label="current, A", tools=TOOLS)
         if y_smooth is not None:
             f.line(_minutes(t_grid), y_smooth[:, j], color="#999999", line_width=2,
-                   legend_label="smoothed")
+                   legend_label="smoothed", name="smoothed")
         if y_model is not None:
             f.line(_minutes(t_model), y_model[:, j], color=PANEL_COLORS[j % 10], line_width=2,
-                   legend_label="model")
+                   legend_label="model", name="model")
         f.scatter(_minutes(t_raw), y_raw[:, j], size=4, color="black", alpha=0.7,
-                  legend_label="measured")
-        f.legend.location = "top_left"
-        f.legend.click_policy = "hide"
-        f.legend.label_text_font_size = "8pt"
+                  legend_label="measured", name="measured")
+        _time_hover(f, "current", "A")
+        _legend_outside(f, "below", "horizontal")
         figs.append(f)
     return figs
 
 
-def residual_figure(t_raw, residuals, columns, width=860, height=240):
+def residual_figure(t_raw, residuals, columns, width=860, height=240, stretch=True):
     """Residuals (measured - model) at the samples, all panels."""
-    f = figure(width=width, height=height, title="residuals, measured - model",
-               x_axis_label="time from start, min", y_axis_label="A",
-               tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+    f = _figure(width, height, stretch, title="residuals, measured - model",
+                x_axis_label="time from start, min", y_axis_label="residual current, A", tools=TOOLS)
     for j, name in enumerate(columns):
         f.scatter(_minutes(t_raw), residuals[:, j], size=4, color=PANEL_COLORS[j % 10],
-                  legend_label=name)
-    f.legend.orientation = "horizontal"
-    f.legend.click_policy = "hide"
+                  legend_label=name, name=name)
+    _time_hover(f, "residual", "A", "0.0000")
+    _legend_outside(f)
     return f
 
 
-def convergence_figure(history=None, width=860, height=260, source=None):
-    """Best J per generation on a log scale (like the published Fig. 6)."""
+def convergence_figure(history=None, width=860, height=260, source=None, J_unit="A^2", stretch=True):
+    """Best J per generation on a log scale (like the published Fig. 6).
+
+    ``J_unit`` labels the axis (the method's ``Method.J_unit``; ``""`` for
+    a dimensionless J).
+    """
     if source is None:
         g = [h[0] for h in history or []]
         j = [h[1] for h in history or []]
         source = ColumnDataSource({"generation": g, "J": j})
-    f = figure(width=width, height=height, y_axis_type="log", title="convergence: best J per generation",
-               x_axis_label="generation", y_axis_label="J, A^2",
-               tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+    f = _figure(width, height, stretch, y_axis_type="log", title="convergence: best J per generation",
+                x_axis_label="generation", y_axis_label=_j_label(J_unit), tools=TOOLS)
     f.line("generation", "J", source=source, line_width=2)
+    unit = J_unit.replace("^2", "²")
+    f.add_tools(HoverTool(tooltips=[("generation", "@generation"),
+                                    ("best J", "@J{%0.5g}" + (f" {unit}" if unit else ""))],
+                          formatters={"@J": "printf"}, mode="vline"))
     return f
 
 
-def attitude_figures(t, q, omega_B, width=860, height=240):
+def attitude_figures(t, q, omega_B, width=860, height=240, stretch=True):
     """Euler angles (deg) and body rates (deg/s) along the arc."""
     psi, alpha, phi = (np.degrees(a) for a in euler_from_quaternion(q))
     tm = _minutes(t)
-    fa = figure(width=width, height=height, title="attitude: psi, alpha, phi",
-                x_axis_label="time from start, min", y_axis_label="deg",
-                tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+    fa = _figure(width, height, stretch, title="attitude: psi, alpha, phi",
+                 x_axis_label="time from start, min", y_axis_label="angle, deg", tools=TOOLS)
     for a, name, c in ((psi, "psi", PANEL_COLORS[0]), (alpha, "alpha", PANEL_COLORS[1]),
                        (phi, "phi", PANEL_COLORS[2])):
-        fa.scatter(tm, a, size=3, color=c, legend_label=name)
-    fw = figure(width=width, height=height, title="body rates", x_axis_label="time from start, min",
-                y_axis_label="deg/s", x_range=fa.x_range,
-                tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+        fa.scatter(tm, a, size=3, color=c, legend_label=name, name=name)
+    _time_hover(fa, "angle", "deg", "0.0")
+    fw = _figure(width, height, stretch, title="body rates", x_axis_label="time from start, min",
+                 y_axis_label="rate, deg/s", x_range=fa.x_range, tools=TOOLS)
     for i, name in enumerate(("wx", "wy", "wz")):
-        fw.line(tm, np.degrees(omega_B[:, i]), color=PANEL_COLORS[i], line_width=2, legend_label=name)
+        fw.line(tm, np.degrees(omega_B[:, i]), color=PANEL_COLORS[i], line_width=2, legend_label=name,
+                name=name)
+    _time_hover(fw, "rate", "deg/s", "0.0000")
     for f in (fa, fw):
-        f.legend.orientation = "horizontal"
-        f.legend.click_policy = "hide"
+        _legend_outside(f)
     return fa, fw
+
+
+# --------------------------------------------------------------------------
+# the result in numbers: one parameter table, the status and the fit quality
+
+
+def wrap_deg(d):
+    """An angle difference in deg wrapped to (-180, 180] (docs/design.md, per-angle errors)."""
+    w = -((-float(d) + 180.0) % 360.0 - 180.0)
+    return 180.0 if w == -180.0 else w
+
+
+@dataclass(frozen=True)
+class ParameterRow:
+    """One parameter of a result in the case file's units.
+
+    ``sigma`` is None for a fixed parameter (NaN where the fit has none);
+    ``truth``, ``error`` (estimate - truth, angles wrapped to (-180, 180]
+    deg) and ``ratio`` (error / sigma) are None without a ``[truth]``.
+    """
+
+    name: str
+    estimate: float
+    sigma: float | None
+    truth: float | None
+    error: float | None
+    ratio: float | None
+    unit: str
+    meaning: str
+
+    @property
+    def is_angle(self):
+        return self.unit == "deg"
+
+
+def parameter_table(result):
+    """The :class:`ParameterRow` of each parameter of ``result``'s case, in its order."""
+    specs = TUMBLER_PARAMETERS if method_of_result(result) is TUMBLER else {}
+    truth = result.case.truth or {}
+    rows = []
+    for n, p in result.case.parameters.items():
+        spec = specs.get(n, PARAMETERS[n])
+        f = spec.to_si
+        v = result.values[n] / f
+        s = None if p.fixed else result.sigma.get(n, math.nan) / f
+        t = truth[n] / f if n in truth else None
+        e = r = None
+        if t is not None:
+            e = wrap_deg(v - t) if spec.unit == "deg" else v - t
+            r = e / s if s is not None and math.isfinite(s) and s > 0 else None
+        rows.append(ParameterRow(n, v, s, t, e, r, spec.unit, spec.meaning or PARAMETERS[n].meaning))
+    return rows
 
 
 def parameter_rows(result):
     """Rows (name, value, sigma, unit) in the case file's units."""
-    rows = []
-    for n, p in result.case.parameters.items():
-        unit, f = PARAMETERS[n].unit, PARAMETERS[n].to_si
-        v = result.values[n] / f
-        s = None if p.fixed else result.sigma[n] / f
-        rows.append((n, v, s, unit))
-    return rows
+    return [(r.name, r.estimate, r.sigma, r.unit) for r in parameter_table(result)]
+
+
+def result_status(result):
+    """``(key, words)``: ``"stopped"``, ``"not-at-floor"`` or ``"finished"`` and how the app says it."""
+    if result.cancelled:
+        return "stopped", "stopped by the user"
+    if not result.floor_reached:
+        return "not-at-floor", "did not reach the noise floor"
+    return "finished", "finished"
+
+
+#: The 1-sigma column's heading by status: never confident-looking sigmas without a warning.
+SIGMA_HEADING = {"stopped": "1-sigma (stopped run: not a converged fit)",
+                 "not-at-floor": "1-sigma (noise floor not reached: not to be trusted)",
+                 "finished": "1-sigma"}
+
+
+def _num(v, angle):
+    """One format per kind of number: fixed decimals for angles, 4 significant digits otherwise."""
+    if v is None:
+        return ""
+    if not math.isfinite(v):
+        return "n/a"
+    return f"{v:.3f}" if angle else f"{v:.4g}"
+
+
+def parameter_table_html(result):
+    """The one results table: estimate, 1-sigma, truth, error, error/sigma, unit.
+
+    Truth, error and error/sigma appear when the case has a ``[truth]``.
+    Each row's tooltip (``title``) is the parameter's meaning. For a stopped
+    run or one off the noise floor the 1-sigma heading says so and the
+    sigma and error/sigma columns are grey.
+    """
+    rows = parameter_table(result)
+    key, _ = result_status(result)
+    with_truth = bool(result.case.truth)
+    weak = key != "finished"
+    grey = f";color:{GREY};background:#f2f2f2" if weak else ""
+    num = "style='text-align:right;font-variant-numeric:tabular-nums{}'"
+    head = ["parameter", "estimate", SIGMA_HEADING[key]]
+    if with_truth:
+        head += ["truth", "error (estimate - truth)", "error / sigma"]
+    head.append("unit")
+    th = "".join(f"<th style='color:{GREY}'>{html.escape(h)}</th>" if weak and h == SIGMA_HEADING[key]
+                 else f"<th>{html.escape(h)}</th>" for h in head)
+    body = []
+    for r in rows:
+        a = r.is_angle
+        sig = "fixed" if r.sigma is None else _num(r.sigma, a)
+        cells = [f"<td>{html.escape(r.name)}</td>", f"<td {num.format('')}>{_num(r.estimate, a)}</td>",
+                 f"<td {num.format(grey)}>{sig}</td>"]
+        if with_truth:
+            ratio = "" if r.ratio is None else f"{r.ratio:+.2f}"
+            cells += [f"<td {num.format('')}>{_num(r.truth, a)}</td>",
+                      f"<td {num.format('')}>{_num(r.error, a)}</td>",
+                      f"<td {num.format(grey)}>{ratio}</td>"]
+        cells.append(f"<td>{html.escape(r.unit)}</td>")
+        body.append(f"<tr title='{html.escape(r.meaning, quote=True)}' style='cursor:help'>{''.join(cells)}</tr>")
+    return ("<table class='wb-results' style='border-collapse:collapse' border='1' cellpadding='4'>"
+            f"<tr>{th}</tr>{''.join(body)}</table>")
+
+
+def status_warning_html(result):
+    """A warning paragraph for a stopped run or one off the noise floor ("" when finished)."""
+    key, _ = result_status(result)
+    if key == "finished":
+        return ""
+    text = ("Stopped by the user: the estimate is the best so far, not a converged fit; its 1-sigma "
+            "values say nothing about its error." if key == "stopped" else
+            "The fit did not reach the noise floor: the model does not explain the data down to their "
+            "noise (a local minimum or a model error); the 1-sigma values are not to be trusted.")
+    return (f"<p class='wb-warning' style='color:#8a5300;background:#fff4d6;padding:6px;"
+            f"border-left:4px solid #e0a000'><b>&#9888; {html.escape(text)}</b></p>")
+
+
+def quality_html(result):
+    """The fit-quality line: the noise-floor verdict and J with its unit (method G: its own)."""
+    m = method_of_result(result)
+    status = "reached" if result.floor_reached else "NOT reached"
+    if m is GNSS:
+        return _gnss_quality_html(result, status)
+    unit = m.J_unit.replace("^2", "<sup>2</sup>")
+    return (f"<p>J = {result.J:.5g} {unit} over {result.n_points} samples; "
+            f"sigma_fit = {result.sigma_fit:.4g} A ({100 * result.sigma_rel:.2f} % of Imax); "
+            f"reduced chi-square {result.chi2:.3f}: noise floor {status}.</p>")
 
 
 def summary_html(result):
-    """An HTML table of the parameters and the fit quality."""
-    rows = "".join(
-        f"<tr><td>{html.escape(n)}</td><td>{v:.6g}</td><td>{'fixed' if s is None else f'{s:.3g}'}</td>"
-        f"<td>{html.escape(u)}</td></tr>" for n, v, s, u in parameter_rows(result))
+    """An HTML table of the parameters and the fit quality (with the status warning)."""
     psi, alpha, phi = (math.degrees(a) for a in result.euler)
     wn = math.degrees(float(np.linalg.norm(result.omega_B[0])))
-    status = "reached" if result.floor_reached else "NOT reached"
     return (
-        "<table style='border-collapse:collapse' border='1' cellpadding='4'>"
-        "<tr><th>parameter</th><th>value</th><th>1-sigma</th><th>unit</th></tr>"
-        f"{rows}</table>"
-        f"<p>Euler angles at t0: psi {psi:.2f} deg, alpha {alpha:.2f} deg, phi {phi:.2f} deg; "
-        f"|w| {wn:.4f} deg/s</p>"
-        + (_gnss_quality_html(result, status) if method_of_result(result) is GNSS else
-           f"<p>J = {result.J:.5g} A<sup>2</sup> over {result.n_points} samples; "
-           f"sigma_fit = {result.sigma_fit:.4g} A ({100 * result.sigma_rel:.2f} % of Imax); "
-           f"reduced chi-square {result.chi2:.3f}: noise floor {status}.</p>") +
+        status_warning_html(result) + parameter_table_html(result) +
+        f"<p>Euler angles at t0: psi {psi:.3f} deg, alpha {alpha:.3f} deg, phi {phi:.3f} deg; "
+        f"|w| {wn:.4f} deg/s</p>" + quality_html(result) +
         f"<p>{result.generations} generations, {result.evaluations} evaluations, "
         f"{result.wall_s:.1f} s.</p>")
 
@@ -163,30 +338,63 @@ def _gnss_quality_html(result, status):
             f"estimator error level {status}.</p>")
 
 
-def result_layout(result):
-    """Everything about a result in one Bokeh layout."""
+def result_header_html(result, started_utc=None):
+    """The head of a result: case, method, start (UTC), status, fit quality and its message.
+
+    ``started_utc``: a timezone-aware datetime of the run's start, or None
+    (not shown).
+    """
+    m = method_of_result(result)
+    key, words = result_status(result)
+    color = {"finished": "#1b7a1b", "stopped": "#a15c00", "not-at-floor": "#a15c00"}[key]
+    rows = [("case", html.escape(result.case.name)), ("method", f"{m.letter} · {html.escape(m.label)}")]
+    if started_utc is not None:
+        rows.append(("started (UTC)", started_utc.astimezone(UTC).strftime("%Y-%m-%d %H:%M:%S")))
+    rows.append(("status", f"<b style='color:{color}'>{html.escape(words)}</b>"
+                 f" after {result.generations} generations, {result.wall_s:.1f} s"))
+    rows.append(("fit quality", _quality_words(result)))
+    cells = "".join(f"<tr><th style='text-align:left;padding-right:12px'>{k}</th><td>{v}</td></tr>"
+                    for k, v in rows)
+    return (f"<div class='wb-result-header'><table style='border-collapse:collapse'>{cells}</table>"
+            f"<p style='margin:4px 0'>{html.escape(result.message)}</p></div>")
+
+
+def _quality_words(result):
+    """One line of fit quality: noise-floor verdict, J with the method's unit (method G: axis residual)."""
+    m = method_of_result(result)
+    verdict = ("at the noise floor" if result.floor_reached else "above the noise floor")
+    if m is GNSS:
+        doc = result.to_json()
+        return (f"axis residual {doc['axis_residual_rms_deg']:.2f} deg RMS (expected "
+                f"{math.degrees(float(result.axis_noise_rad)):.2f} deg): "
+                f"{'at' if result.floor_reached else 'above'} the estimators' error level; "
+                f"J = {result.J:.5g} ({html.escape(doc['J_unit'])})")
+    unit = m.J_unit.replace("^2", "<sup>2</sup>")
+    return (f"{verdict} (reduced chi-square {result.chi2:.3f}); J = {result.J:.5g} {unit} "
+            f"over {result.n_points} samples")
+
+
+def result_layout(result, started_utc=None):
+    """Everything about a result in one Bokeh layout (it stretches with the page)."""
     pr = result.problem
-    if method_of_result(result) is GNSS:
+    m = method_of_result(result)
+    conv = convergence_figure(result.history, J_unit=m.J_unit)
+    fa, fw = attitude_figures(result.t, result.q, result.omega_B)
+    head = Div(text=f"<h1>Attitude reconstruction ({html.escape(m.label)}): {html.escape(result.case.name)}</h1>"
+                    + result_header_html(result, started_utc), sizing_mode="stretch_width")
+    table = Div(text=summary_html(result), sizing_mode="stretch_width")
+    if m is GNSS:
         sky, (fc, fn) = gnss_data_figures(pr, result=result)
-        fa, fw = attitude_figures(result.t, result.q, result.omega_B)
-        return column(
-            Div(text=f"<h1>Attitude reconstruction (GNSS visibility): {html.escape(result.case.name)}</h1>"
-                     f"<p>{html.escape(result.message)}</p>"),
-            Div(text=summary_html(result)), fc, fn, gridplot(sky, ncols=4),
-            convergence_figure(result.history), fa, fw)
+        return column(head, table, fc, fn, gridplot(sky, ncols=4), conv, fa, fw, sizing_mode="stretch_width")
     tel_t = pr.samples.t
     figs = currents_figures(tel_t, pr.y_raw, result.case.panel_columns, t_grid=pr.arc.t, y_smooth=pr.y,
                             t_model=result.t, y_model=result.model_grid)
     res = pr.y_raw - result.model_raw
-    fa, fw = attitude_figures(result.t, result.q, result.omega_B)
     return column(
-        Div(text=f"<h1>Attitude reconstruction: {html.escape(result.case.name)}</h1>"
-                 f"<p>{html.escape(result.message)}</p>"),
-        Div(text=summary_html(result)),
-        gridplot(figs, ncols=2),
+        head, table,
+        gridplot(figs, ncols=2, sizing_mode="stretch_width"),
         residual_figure(tel_t, res, result.case.panel_columns),
-        convergence_figure(result.history),
-        fa, fw,
+        conv, fa, fw, sizing_mode="stretch_width",
     )
 
 
@@ -372,42 +580,65 @@ def antenna_sky(g_O, axis_O, ref_O=None):
     return theta, az
 
 
+#: The sky plots' elevation rings: elevation above the antenna's horizon (deg) = 90 - off-axis angle.
+ELEVATION_RINGS_DEG = (60.0, 30.0, 0.0)
+
+
 def sky_figure(g_O, tracked, usable, axis_O, half_angle_deg, ref_O=None, ids=None, title="",
                width=300, height=300):
     """Sky plot of the lines of sight around the antenna axis at one epoch.
 
     Radius = angle from the antenna axis (0 at the centre, 180 deg at the
     rim), azimuth about it; tracked satellites green, untracked grey,
-    Earth-hidden ones red crosses; the dashed circle is the cone edge.
+    Earth-hidden ones red crosses. The grey rings are the elevations of
+    :data:`ELEVATION_RINGS_DEG` above the antenna's horizon (labelled; 0 deg
+    is the horizon, 90 deg off the axis); the dashed blue circle is the
+    cone edge; the legend is below the plot.
     """
     theta, az = antenna_sky(g_O, axis_O, ref_O)
     x = theta * np.sin(np.radians(az))
     y = theta * np.cos(np.radians(az))
-    f = figure(width=width, height=height, title=title, match_aspect=True,
-               x_range=(-185, 185), y_range=(-185, 185), tools="pan,wheel_zoom,reset,save,hover",
-               tooltips=[("id", "@id"), ("off axis, deg", "@theta{0.0}")])
+    f = figure(width=width, height=height + 40, title=title, match_aspect=True,
+               x_range=(-185, 185), y_range=(-185, 185), tools="pan,wheel_zoom,reset,save")
     ring = np.linspace(0, 2 * np.pi, 181)
-    for r, dash, col in ((half_angle_deg, "dashed", "#1f5f99"), (90.0, "dotted", "#999999"),
-                         (180.0, "solid", "#999999")):
-        f.line(r * np.sin(ring), r * np.cos(ring), line_dash=dash, color=col)
+    f.line(half_angle_deg * np.sin(ring), half_angle_deg * np.cos(ring), line_dash="dashed", color="#1f5f99",
+           name="cone edge")
+    f.line(180.0 * np.sin(ring), 180.0 * np.cos(ring), color="#999999", name="rim (180 deg off axis)")
+    label = np.radians(20.0)
+    for el in ELEVATION_RINGS_DEG:
+        r = 90.0 - el
+        f.line(r * np.sin(ring), r * np.cos(ring), color="#999999", alpha=0.8,
+               line_dash="dotted" if el else "solid", name=f"elevation {el:.0f} deg")
+        f.text([r * np.sin(label)], [r * np.cos(label)], text=[f"{el:.0f}°" + (" horizon" if el == 0 else "")],
+               text_font_size="7pt", text_color="#666666", text_baseline="bottom",
+               name=f"elevation {el:.0f} deg label")
     ids = list(ids) if ids is not None else [""] * len(theta)
     tracked = np.asarray(tracked, bool)
     usable = np.asarray(usable, bool)
-    for sel, color, marker, label in ((tracked, "#2ca02c", "circle", "tracked"),
-                                      (~tracked & usable, "#7f7f7f", "circle", "not tracked"),
-                                      (~usable, "#d62728", "x", "behind the Earth")):
-        src = ColumnDataSource({"x": x[sel], "y": y[sel], "theta": theta[sel],
+    points = []
+    for sel, color, marker, name in ((tracked, "#2ca02c", "circle", "tracked"),
+                                     (~tracked & usable, "#7f7f7f", "circle", "not tracked"),
+                                     (~usable, "#d62728", "x", "behind the Earth")):
+        src = ColumnDataSource({"x": x[sel], "y": y[sel], "theta": theta[sel], "elev": 90.0 - theta[sel],
                                 "id": [i for i, s in zip(ids, sel, strict=True) if s]})
-        f.scatter("x", "y", source=src, size=7, color=color, marker=marker, legend_label=label)
+        points.append(f.scatter("x", "y", source=src, size=7, color=color, marker=marker, legend_label=name,
+                                name=name))
+    f.add_tools(HoverTool(renderers=points, tooltips=[("", "$name"), ("id", "@id"),
+                                                      ("off axis", "@theta{0.0} deg"),
+                                                      ("elevation", "@elev{0.0} deg")]))
     f.axis.visible = False
     f.grid.visible = False
-    f.legend.location = "bottom_left"
-    f.legend.label_text_font_size = "8pt"
-    f.legend.background_fill_alpha = 0.5
+    _legend_outside(f, "below", "horizontal")
+    for lg in f.legend:
+        lg.label_text_font_size = "7pt"
+        lg.glyph_width = 12
+        lg.spacing = 2
+        lg.padding = 2
+        lg.margin = 2
     return f
 
 
-def gnss_data_figures(problem, n_sky=4, width=860, height=240, result=None):
+def gnss_data_figures(problem, n_sky=4, width=860, height=240, result=None, stretch=True):
     """Sky plots at a few epochs and the axis series of a method-G problem.
 
     Without ``result`` the sky plots are centred on the per-epoch axis
@@ -435,35 +666,48 @@ def gnss_data_figures(problem, n_sky=4, width=860, height=240, result=None):
                               width=280, height=280))
     return sky, axis_figures(pr.t_obs, pr.eta, pr.valid, pr.tracked.sum(axis=1),
                              None if result is None else result.axis_fit,
-                             estimator=pr.estimator, width=width, height=height)
+                             estimator=pr.estimator, width=width, height=height, stretch=stretch)
 
 
-def axis_figures(t, eta, valid, n_tracked, zeta=None, estimator="", width=860, height=240):
+def axis_figures(t, eta, valid, n_tracked, zeta=None, estimator="", width=860, height=240, stretch=True):
     """Antenna axis in the orbital frame over time: estimates (dots) and fit (lines).
 
-    Returns the component figure and one of the tracked count and, with a
-    fit, the angle between the estimate and the fitted axis.
+    Returns the component figure and one of the tracked count (left axis)
+    and, with a fit, the angle between the estimate and the fitted axis
+    (deg, its own axis on the right).
     """
     tm = _minutes(t)
-    fc = figure(width=width, height=height, title=f"antenna axis in the orbital frame: {estimator} "
-                "estimates (dots)" + (" and fit (lines)" if zeta is not None else ""),
-                x_axis_label="time from start, min", y_axis_label="component",
-                y_range=(-1.1, 1.1), tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+    fc = _figure(width, height, stretch, title=f"antenna axis in the orbital frame: {estimator} "
+                 "estimates (dots)" + (" and fit (lines)" if zeta is not None else ""),
+                 x_axis_label="time from start, min", y_axis_label="axis component (unit vector)",
+                 y_range=(-1.1, 1.1), tools=TOOLS)
     for i, name in enumerate(("x (zenith)", "y (along track)", "z (orbit normal)")):
         e = np.where(valid, eta[:, i], np.nan)
-        fc.scatter(tm, e, size=4, color=PANEL_COLORS[i], legend_label=name)
+        fc.scatter(tm, e, size=4, color=PANEL_COLORS[i], legend_label=name, name=f"{name} estimate")
         if zeta is not None:
-            fc.line(tm, zeta[:, i], color=PANEL_COLORS[i], line_width=2)
-    fc.legend.orientation = "horizontal"
-    fc.legend.click_policy = "hide"
-    fn = figure(width=width, height=height, x_range=fc.x_range, x_axis_label="time from start, min",
-                title="satellites tracked" + (" · angle between estimate and fit, deg" if zeta is not None else ""),
-                tools="pan,box_zoom,wheel_zoom,reset,save,hover")
-    fn.step(tm, n_tracked, color="#2ca02c", line_width=2, legend_label="tracked", mode="center")
+            fc.line(tm, zeta[:, i], color=PANEL_COLORS[i], line_width=2, legend_label=name, name=f"{name} fit")
+    _time_hover(fc, "component", "")
+    _legend_outside(fc)
+    n_tracked = np.asarray(n_tracked, dtype=float)
+    top = float(np.nanmax(n_tracked)) if n_tracked.size else 1.0
+    fn = _figure(width, height, stretch, x_range=fc.x_range, x_axis_label="time from start, min",
+                 y_axis_label="satellites tracked", y_range=Range1d(0.0, top + 1.0),
+                 title="satellites tracked" + (" (left axis) · angle between estimate and fit "
+                                               "(right axis, deg)" if zeta is not None else ""),
+                 tools=TOOLS)
+    count = fn.step(tm, n_tracked, color="#2ca02c", line_width=2, legend_label="tracked", mode="center",
+                    name="satellites tracked")
+    fn.add_tools(HoverTool(renderers=[count], tooltips=[("time", "@x{0.0} min"), ("tracked", "@y{0}")]))
     if zeta is not None:
         ang = np.degrees(np.arccos(np.clip(np.sum(zeta * np.nan_to_num(eta), axis=1), -1, 1)))
-        fn.scatter(tm, np.where(valid, ang, np.nan), size=4, color="#d62728", legend_label="angle, deg")
-    fn.legend.orientation = "horizontal"
+        ang = np.where(valid, ang, np.nan)
+        hi = float(np.nanmax(ang)) if np.isfinite(ang).any() else 1.0
+        fn.extra_y_ranges = {"angle": Range1d(0.0, 1.1 * hi if hi > 0 else 1.0)}
+        fn.add_layout(LinearAxis(y_range_name="angle", axis_label="angle, deg"), "right")
+        dots = fn.scatter(tm, ang, size=4, color="#d62728", legend_label="angle, deg", y_range_name="angle",
+                          name="angle between estimate and fit")
+        fn.add_tools(HoverTool(renderers=[dots], tooltips=[("time", "@x{0.0} min"), ("angle", "@y{0.00} deg")]))
+    _legend_outside(fn, "below", "horizontal")
     return fc, fn
 
 
