@@ -17,7 +17,7 @@ HOW_TO = """
    or upload a telemetry CSV, a case TOML or a TLE. The **Data** tab shows what was read.
 2. **Method**: the method switch in *1 · Load* (S or G); the case decides the free tumbler.
 3. **Parameters and settings** (*2 · Parameters*, *3 · Fit settings*, ...): tick *fit?* to estimate a
-   parameter between *lower* and *upper*, untick it to fix it at *value*; the DE and model settings.
+   parameter between *lower* and *upper*, untick it to fix it at *fixed at*; the DE and model settings.
 4. **Run fit**: the **Fit (live)** tab streams the best J per generation and the current best candidate.
 5. **Stop** ends a fit with the best solution so far (marked *stopped by the user*: not a converged fit).
 6. **Result**: a header (case, method, start time, status, fit quality), one table of the estimates with

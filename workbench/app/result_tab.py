@@ -123,6 +123,7 @@ class ResultTab(pn.viewable.Viewer):
             if not np.isfinite(y_raw[:, j]).any():
                 fig.title.text += " (no data)"
         res = residual_figure(t_raw, y_raw - model_raw, cols)
+        res.name = "wb-residuals"       # found by name in the page (tests, scripts)
         fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         hide_legends(figs)
         if with_time is not None:
