@@ -29,7 +29,7 @@ def sky_grid(figs):
 
 def hide_legends(figs):
     """Take the legends off figures whose key is given as text (so they take no room either)."""
-    from bokeh.models import Legend
+    from bokeh.models.annotations import Legend
     for f in figs:
         for side in ("center", "above", "below", "left", "right"):
             setattr(f, side, [m for m in getattr(f, side) if not isinstance(m, Legend)])

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 from bokeh.layouts import column, gridplot
-from bokeh.models import ColumnDataSource, Div, HoverTool, Legend, LinearAxis, Range1d
+from bokeh.models import ColumnDataSource, Div, HoverTool, LinearAxis, Range1d
+from bokeh.models.annotations import Legend
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 
@@ -615,7 +616,7 @@ def sky_figure(g_O, tracked, usable, axis_O, half_angle_deg, ref_O=None, ids=Non
     ids = list(ids) if ids is not None else [""] * len(theta)
     tracked = np.asarray(tracked, bool)
     usable = np.asarray(usable, bool)
-    points = []
+    points: list = []
     for sel, color, marker, name in ((tracked, "#2ca02c", "circle", "tracked"),
                                      (~tracked & usable, "#7f7f7f", "circle", "not tracked"),
                                      (~usable, "#d62728", "x", "behind the Earth")):
@@ -634,7 +635,6 @@ def sky_figure(g_O, tracked, usable, axis_O, half_angle_deg, ref_O=None, ids=Non
         lg.glyph_width = 12
         lg.spacing = 2
         lg.padding = 2
-        lg.margin = 2
     return f
 
 
@@ -691,7 +691,7 @@ def axis_figures(t, eta, valid, n_tracked, zeta=None, estimator="", width=860, h
     n_tracked = np.asarray(n_tracked, dtype=float)
     top = float(np.nanmax(n_tracked)) if n_tracked.size else 1.0
     fn = _figure(width, height, stretch, x_range=fc.x_range, x_axis_label="time from start, min",
-                 y_axis_label="satellites tracked", y_range=Range1d(0.0, top + 1.0),
+                 y_axis_label="satellites tracked", y_range=Range1d(start=0.0, end=top + 1.0),
                  title="satellites tracked" + (" (left axis) · angle between estimate and fit "
                                                "(right axis, deg)" if zeta is not None else ""),
                  tools=TOOLS)
@@ -702,7 +702,7 @@ def axis_figures(t, eta, valid, n_tracked, zeta=None, estimator="", width=860, h
         ang = np.degrees(np.arccos(np.clip(np.sum(zeta * np.nan_to_num(eta), axis=1), -1, 1)))
         ang = np.where(valid, ang, np.nan)
         hi = float(np.nanmax(ang)) if np.isfinite(ang).any() else 1.0
-        fn.extra_y_ranges = {"angle": Range1d(0.0, 1.1 * hi if hi > 0 else 1.0)}
+        fn.extra_y_ranges = {"angle": Range1d(start=0.0, end=1.1 * hi if hi > 0 else 1.0)}
         fn.add_layout(LinearAxis(y_range_name="angle", axis_label="angle, deg"), "right")
         dots = fn.scatter(tm, ang, size=4, color="#d62728", legend_label="angle, deg", y_range_name="angle",
                           name="angle between estimate and fit")
