@@ -311,7 +311,7 @@ def test_result_figures_stretch_with_the_pane_and_keep_legends_off_the_data(resu
     for key in ("S", "G"):
         tab = _tab(results[key])
         for f in _figures(tab):
-            if f.match_aspect:          # the square sky plots wrap in a flex box instead
+            if f.frame_width is not None:       # the square sky plots keep their size
                 continue
             assert f.sizing_mode == "stretch_width" and f.min_width <= 340 and f.max_width >= 1400, f.title.text
             assert not [m for m in f.center if isinstance(m, Legend)], f.title.text

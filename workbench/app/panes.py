@@ -22,9 +22,10 @@ def grid(figs, ncols=2):
     return pn.GridBox(*[pn.pane.Bokeh(f) for f in figs], ncols=ncols, sizing_mode="stretch_width")
 
 
-def sky_grid(figs):
-    """Square sky plots side by side, as many a row as the page is wide."""
-    return pn.FlexBox(*[pn.pane.Bokeh(f) for f in figs], flex_wrap="wrap", sizing_mode="stretch_width")
+def sky_grid(figs, ncols=2):
+    """Square sky plots of a fixed size, ``ncols`` a row (in a pn.FlexBox that wraps
+    them by the page's width they render empty)."""
+    return pn.GridBox(*[pn.pane.Bokeh(f) for f in figs], ncols=ncols)
 
 
 def hide_legends(figs):

@@ -599,7 +599,10 @@ def sky_figure(g_O, tracked, usable, axis_O, half_angle_deg, ref_O=None, ids=Non
     theta, az = antenna_sky(g_O, axis_O, ref_O)
     x = theta * np.sin(np.radians(az))
     y = theta * np.cos(np.radians(az))
-    f = figure(width=width, height=height + 40, title=title, match_aspect=True,
+    # a square data frame of its own size (match_aspect would need a laid-out frame first, and a
+    # figure first laid out at zero width, as in a flex box, then draws nothing)
+    side = min(width, height) - 20
+    f = figure(frame_width=side, frame_height=side, title=title,
                x_range=(-185, 185), y_range=(-185, 185), tools="pan,wheel_zoom,reset,save")
     ring = np.linspace(0, 2 * np.pi, 181)
     f.line(half_angle_deg * np.sin(ring), half_angle_deg * np.cos(ring), line_dash="dashed", color="#1f5f99",
