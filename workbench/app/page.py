@@ -25,6 +25,7 @@ from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, TUMBLER_D
 from workbench.app.data_tab import DataTab
 from workbench.app.fit_session import FitSession
 from workbench.app.fit_tab import LiveFitTab
+from workbench.app.help_tab import HelpTab
 from workbench.app.problems import ProblemsBox
 from workbench.app.result_tab import ResultTab
 from workbench.app.serving import (
@@ -107,6 +108,7 @@ class ReconApp(pn.viewable.Viewer):
         self.result_tab = ResultTab(self.session)
         self.view3d = View3DTab(self.guard)
         self.campaign = CampaignTab(lambda: self.session.case, self.guard, self.show_error, self.loop)
+        self.help_tab = HelpTab()
         for part, names in WIDGETS.items():
             for name in names:
                 setattr(self, name, getattr(getattr(self, part), name))
@@ -136,7 +138,8 @@ class ReconApp(pn.viewable.Viewer):
             self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card, self.a11y,
             sizing_mode="stretch_width")
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
-                            ("3-D view", self.view3d), ("Campaign", self.campaign), dynamic=False,
+                            ("3-D view", self.view3d), ("Campaign", self.campaign),
+                            ("Help", self.help_tab), dynamic=False,
                             sizing_mode="stretch_width")
         # scrolls itself, so a tab switch can also scroll back to the top
         self.main = pn.Column(self.tabs, sizing_mode="stretch_both", scroll=True)
