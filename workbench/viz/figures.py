@@ -113,8 +113,9 @@ def currents_figures(t_raw, y_raw, columns, t_grid=None, y_smooth=None, t_model=
         if y_model is not None:
             f.line(_minutes(t_model), y_model[:, j], color=PANEL_COLORS[j % 10], line_width=2,
                    legend_label="model", name="model")
-        f.scatter(_minutes(t_raw), y_raw[:, j], size=4, color="black", alpha=0.7,
-                  legend_label="measured", name="measured")
+        # dark dots with a light rim: seen on the light and on the dark theme's background
+        f.scatter(_minutes(t_raw), y_raw[:, j], size=5, fill_color="black", line_color="white",
+                  line_width=0.6, alpha=0.8, legend_label="measured", name="measured")
         _time_hover(f, "current", "A")
         _legend_outside(f, "below", "horizontal")
         figs.append(f)
