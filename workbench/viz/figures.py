@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from bokeh.layouts import column, gridplot
-from bokeh.models import ColumnDataSource, Div
+from bokeh.models import BasicTicker, BasicTickFormatter, ColumnDataSource, Div, Title
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 
@@ -528,17 +528,29 @@ def campaign_histograms_png(df, path, title="", bins=20):
     return path
 
 
-def campaign_histogram_figures(df, bins=20, width=300, height=230, color=PANEL_COLORS[0]):
-    """Bokeh histograms (probability per bin, M and sigma in the title) of one variant."""
+def campaign_histogram_figures(df, bins=20, width=300, height=230, color=PANEL_COLORS[0], stretch=False):
+    """Bokeh histograms (probability per bin, M and sigma in the title) of one variant.
+
+    ``stretch``: each figure fills the width it is given (``width`` its
+    least), for a grid that wraps with the window. Four ticks a side keep the
+    tick labels apart at any width; the quantity and its M and sigma are two
+    title lines, so nothing is drawn over the data.
+    """
     figs = []
     for c, label, unit in _campaign_columns(df):
         edges, prob, M, s = histogram_counts(df[c], bins)
-        f = figure(width=width, height=height, title=f"{label}: M {M:.3g}, sigma {s:.3g} {unit}",
-                   x_axis_label=f"error, {unit}", y_axis_label="probability",
-                   tools="pan,box_zoom,wheel_zoom,reset,save,hover")
+        size = dict(sizing_mode="stretch_width", min_width=width) if stretch else dict(width=width)
+        f = figure(height=height, title=Title(text=label, text_font_size="9pt"), x_axis_label=f"error, {unit}",
+                   y_axis_label="probability", tools="pan,box_zoom,wheel_zoom,reset,save,hover",
+                   toolbar_location="above", **size)
+        f.add_layout(Title(text=f"M {M:.3g}, sigma {s:.3g} {unit}", text_font_size="8pt",
+                           text_font_style="normal"), "above")
         f.quad(left=edges[:-1], right=edges[1:], bottom=0, top=prob, fill_color=color,
                line_color="white", fill_alpha=0.8)
-        f.title.text_font_size = "8pt"
+        f.xaxis.ticker = BasicTicker(desired_num_ticks=3)
+        f.yaxis.ticker = BasicTicker(desired_num_ticks=4)
+        f.xaxis.formatter = BasicTickFormatter(use_scientific=False)
+        f.yaxis.formatter = BasicTickFormatter(use_scientific=False)
         figs.append(f)
     return figs
 
