@@ -356,16 +356,15 @@ def test_app_campaign_tab_fills_histograms(client, small_case_path):
     # no variant ticked: a message, the session goes on
     tab.w_variants.value = []
     tab.w_start.clicks += 1
-    assert app.alert.visible and "tick at least one model variant" in app.alert.object
-    app._clear_error()
+    assert tab.message.visible and "variants: tick at least one model variant" in tab.message.object
     tab.session.client = client
     tab.w_variants.value = ["albedo", "no-albedo"]
     tab.w_runs.value = 2
     tab.w_start.clicks += 1
     assert tab.session.wait(600)
     tab.refresh()
-    assert not app.alert.visible, app.alert.object
-    assert "2 of 2 runs done" in tab.status.object and "finished" in tab.status.object
+    assert not app.alert.visible and not tab.message.visible, tab.message.object
+    assert "2 of 2 runs done" in tab.status.object and "Finished" in tab.status.object
     assert len(tab.plots.objects) == 2                       # one histogram grid per variant
     assert "no-albedo" in tab.table.object and "published" in tab.table.object
     df, meta = read_results(tab.session.out)                  # the library's file
@@ -534,7 +533,7 @@ def test_app_campaign_tab_offers_the_variants_of_the_loaded_method():
     assert not app.alert.visible, app.alert.object
     assert list(tab.w_variants.options) == list(GNSS_VARIANTS)
     assert tab.w_variants.value == ["axis-noise", "cone", "lsq"]
-    assert "|w| <= 3 deg/s" in tab.status.object
+    assert "|w| <= 3 deg/s" in tab.intro.object
     app.w_case.value = "aist-like"
     assert list(tab.w_variants.options) == list(SOLAR_VARIANTS)
     assert tab.w_variants.value == ["albedo", "no-albedo"]

@@ -101,7 +101,7 @@ class ReconApp(pn.viewable.Viewer):
         self.data_tab = DataTab()
         self.result_tab = ResultTab(self.session)
         self.view3d = View3DTab(self.guard)
-        self.campaign = CampaignTab(lambda: self.session.case, self.guard, self.show_error, self.loop)
+        self.campaign = CampaignTab(lambda: self.session.case, self.loop)
         for part, names in WIDGETS.items():
             for name in names:
                 setattr(self, name, getattr(getattr(self, part), name))
