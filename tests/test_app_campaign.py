@@ -242,7 +242,9 @@ def _figures_within_width(pg, width):
     rights = pg.evaluate("""() => {
         const out = [];
         function walk(root) { for (const el of root.querySelectorAll('*')) {
-            if (el.classList && el.classList.contains('bk-Figure')) out.push(el.getBoundingClientRect().right);
+            const r = el.classList && el.classList.contains('bk-Figure') ? el.getBoundingClientRect() : null;
+            const host = el.getRootNode().host;     // the histograms' grid (a FlexBox)
+            if (r && host && host.className.includes('ReactiveHTML')) out.push(Math.round(r.right));
             if (el.shadowRoot) walk(el.shadowRoot); } }
         walk(document); return out; }""")
     return rights, all(r <= width for r in rights)
@@ -251,6 +253,17 @@ def _figures_within_width(pg, width):
 def _shot(pg, name):
     ARTIFACTS.mkdir(exist_ok=True)
     pg.screenshot(path=str(ARTIFACTS / f"campaign_{name}.png"))
+
+
+def _shot_histograms(pg, name):
+    """A screenshot with the tab scrolled to the end (its histograms), then back to the top."""
+    box = pg.get_by_role("button", name="Run campaign").bounding_box()
+    pg.mouse.move(box["x"], box["y"] + 300)
+    pg.mouse.wheel(0, 3000)
+    time.sleep(1.0)
+    _shot(pg, name)
+    pg.mouse.wheel(0, -3000)
+    time.sleep(0.5)
 
 
 @pytest.fixture(scope="module")
@@ -284,6 +297,7 @@ def test_stop_at_once_keeps_the_earlier_rows_on_the_page(browser, panel_server):
         _shot(pg, "finished_1280")
         rights, inside = _figures_within_width(pg, 1280)
         assert len(rights) == 8 and inside, rights
+        _shot_histograms(pg, "histograms_1280")
         # a second campaign, stopped at once
         pg.get_by_role("button", name="Run campaign").click()
         pg.get_by_role("button", name="Stop", exact=True).click()
@@ -304,6 +318,7 @@ def test_stop_at_once_keeps_the_earlier_rows_on_the_page(browser, panel_server):
         _shot(pg, "stopped_1920")
         rights, inside = _figures_within_width(pg, 1920)
         assert len(rights) == 8 and inside, rights
+        _shot_histograms(pg, "histograms_1920")
     finally:
         ctx.close()
     assert panel_server["proc"].poll() is None, "the server died"

@@ -200,8 +200,8 @@ class CampaignTab(pn.viewable.Viewer):
         # max first: it sets the bounds of value; -1 animates (the cluster coming up)
         self.progress.max = max(st.total, 1)
         self.progress.param.update(visible=True, value=-1 if st.phase == "starting" else st.done,
-                                   bar_color={"failed": "danger", "stopped": "warning",
-                                              "stopping": "warning"}.get(st.phase, "primary"))
+                                   bar_color={"failed": "danger", "stopped": "warning", "stopping": "warning",
+                                              "finished": "success"}.get(st.phase, "primary"))
         self.results_note.param.update(
             visible=st.results is not None and not st.new and not st.over,
             object="Shown until this campaign's first run finishes: the previous campaign's results.")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from bokeh.layouts import column, gridplot
-from bokeh.models import BasicTicker, BasicTickFormatter, ColumnDataSource, Div, Title
+from bokeh.models import BasicTicker, ColumnDataSource, CustomJSTickFormatter, Div, Title
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 
@@ -549,8 +549,8 @@ def campaign_histogram_figures(df, bins=20, width=300, height=230, color=PANEL_C
                line_color="white", fill_alpha=0.8)
         f.xaxis.ticker = BasicTicker(desired_num_ticks=3)
         f.yaxis.ticker = BasicTicker(desired_num_ticks=4)
-        f.xaxis.formatter = BasicTickFormatter(use_scientific=False)
-        f.yaxis.formatter = BasicTickFormatter(use_scientific=False)
+        # the shortest label of three digits: 0.002, 5e-8 (a 0.001 tick computed as 0.00099.. stays 0.001)
+        f.xaxis.formatter = CustomJSTickFormatter(code="return Number(tick.toPrecision(3)).toString();")
         figs.append(f)
     return figs
 
