@@ -107,7 +107,7 @@ class ReconApp(pn.viewable.Viewer):
         self.data_tab = DataTab()
         self.result_tab = ResultTab(self.session)
         self.view3d = View3DTab(self.guard)
-        self.campaign = CampaignTab(lambda: self.session.case, self.guard, self.show_error, self.loop)
+        self.campaign = CampaignTab(lambda: self.session.case, self.loop)
         self.help_tab = HelpTab()
         for part, names in WIDGETS.items():
             for name in names:
