@@ -122,11 +122,11 @@ def test_method_g_shows_no_method_s_control(app):
         for w in (app.w_albedo, app.w_profile, app.w_shadow, app.w_gap):
             assert not w.visible
         assert not app.panels_card._layout.visible
-        assert "A²" not in app.w_tol.name
+        assert "A²" not in app.w_tol.label
         assert app.w_torques.visible and app.w_duration.visible
     finally:
         app.case_card.w_case.value = "aist-like"
-    assert app.w_albedo.visible and app.panels_card._layout.visible and app.w_tol.name == "Tolerance, A²"
+    assert app.w_albedo.visible and app.panels_card._layout.visible and app.w_tol.label == "Tolerance, A²"
 
 
 def test_time_left_is_the_remaining_generations_at_the_pace_so_far():

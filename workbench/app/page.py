@@ -82,6 +82,7 @@ class ReconApp(pn.viewable.Viewer):
         self._flush_scheduled = False
         self._last_flush = 0.0
         self._flush_lock = threading.Lock()
+        self._running = False      # a fit of this page runs (its worker may still be ending)
         self.settings = FitSettings(on_edit=self._on_settings_edit)
         self._build_components()
         self._build_layout()
@@ -225,7 +226,7 @@ class ReconApp(pn.viewable.Viewer):
         """Run enabled only when a fit can start, with the reason when not."""
         s = self.session
         reason = ""
-        if s.running:
+        if self._running:
             reason = ""
         elif s.base_case is None:
             reason = "load a case"
@@ -236,7 +237,7 @@ class ReconApp(pn.viewable.Viewer):
             reason = f"{n} setting{'s' if n > 1 else ''} to fix (listed below, marked in red)"
         elif not s.free_names():
             reason = "every parameter is fixed: tick *fit?* for at least one"
-        self.w_run.disabled = s.running or bool(reason)
+        self.w_run.disabled = self._running or bool(reason)
         self.run_reason.object = f"Run is disabled: {reason}." if reason else ""
 
     # ---------------------------------------------------------------- loading and editing
@@ -354,6 +355,7 @@ class ReconApp(pn.viewable.Viewer):
 
     def _set_running(self, running):
         """Run/Stop buttons; the inputs are locked while a fit runs."""
+        self._running = running
         self.w_stop.disabled = not running
         for w in self._inputs:
             w.disabled = running

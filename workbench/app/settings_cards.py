@@ -154,7 +154,7 @@ class FitSettingsCard(pn.viewable.Viewer):
         for w in (self.w_F, self.w_cr, self.w_strategy, self.w_polish):
             w.visible = not tumbler
         unit = {"A^2": "A²"}.get(method.J_unit, method.J_unit)
-        self.w_tol.name = f"Tolerance, {unit}" if unit else "Tolerance (of J)"
+        self.w_tol.label = f"Tolerance, {unit}" if unit else "Tolerance (of J)"
 
 
 class ModelCard(pn.viewable.Viewer):

@@ -61,7 +61,7 @@ class ThemeSwitch(pn.viewable.Viewer):
         super().__init__(**params)
         self.snapshot = snapshot
         self.w_dark = pn.widgets.Switch(value=current_theme() == "dark", width=40, margin=(12, 4, 0, 10),
-                                        name="Dark theme")
+                                        label="Dark theme")
         self.w_dark.param.watch(self._switch, "value")
         self._layout = pn.Row(pn.pane.HTML("<span style='color:white'>Dark theme</span>", margin=(14, 0, 0, 0)),
                               self.w_dark, margin=0)
