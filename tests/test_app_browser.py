@@ -8,7 +8,7 @@ roots.
 
 What is checked: the page opens with the sample case; a telemetry file is
 uploaded through the file input; Run streams the convergence plot (the
-visible readout counts the streamed updates: at least three); the result
+plot's data source, read in the page, is seen at three or more lengths); the result
 table lists every parameter; Stop ends a second run; a malformed CSV and an
 over-limit file show an error and the page keeps working; two pages fit at
 once, each seen advancing while the other runs, and both end with their
@@ -34,7 +34,6 @@ PARAMETER_NAMES = ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu",
 #: A fit that lasts a few seconds on the full sample arc (typed into the widgets).
 FAST = {"Population": 40, "Max generations": 300, "Min generations": 0, "Tolerance, A²": 0,
         "Restarts": 1, "Seed": 3}
-READOUT = re.compile(r"convergence plot: (\d+) points, (\d+) updates")
 #: The status line of a running fit.
 RUNNING = re.compile(r"Run 1 · generation \d+")
 
@@ -116,13 +115,6 @@ def fast_settings(pg, **overrides):
     open_card(pg, "3 · Fit settings")  # fold it again
 
 
-def readout(pg):
-    """(points, updates) of the convergence plot's visible readout."""
-    text = pg.get_by_text(READOUT).first.inner_text(timeout=1000)
-    m = READOUT.search(text)
-    return int(m.group(1)), int(m.group(2))
-
-
 def plotted_points(pg):
     """Length of the convergence plot's data source, read in the page (debug hook)."""
     return pg.evaluate("""() => {
@@ -176,10 +168,10 @@ def test_upload_run_result_then_stop_a_second_run(page, telemetry_csv):
         time.sleep(0.1)
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=60)
     run_s = time.monotonic() - t0
-    points, updates = readout(page)
-    print(f"first run {run_s:.1f} s, {points} points in {updates} updates; lengths seen {seen}")
+    points = plotted_points(page)
+    print(f"first run {run_s:.1f} s, {points} points; lengths seen {seen}")
     # the plot was streamed in several updates, at least three of them seen in the page
-    assert updates >= 3 and len(seen) >= 3 and seen == sorted(seen)
+    assert len(seen) >= 3 and seen == sorted(seen)
     assert points == first_gens
     wait_text(page, "Estimated parameters")
     for name in PARAMETER_NAMES:
@@ -215,7 +207,7 @@ def test_upload_run_result_then_stop_a_second_run(page, telemetry_csv):
           "after the server got Stop")
     # the worker ends within about a generation (generous bound: 2 busy cores)
     assert server_s < 5.0
-    assert readout(page)[0] < 5000
+    assert plotted_points(page) < 5000
     wait_text(page, "Stopped by the user")
     shot(page, "07_stopped")
 

@@ -71,12 +71,17 @@ def test_run_disables_itself_at_the_click_and_progress_shows_at_once(page):
             if (m.label === '▶ Run fit') return m.disabled;
         return false; }""", timeout=60000)
     t_disabled = time.monotonic() - t0
+    page.wait_for_function("""() => {
+        for (const doc of Bokeh.documents) for (const m of doc.all_models)
+            if (String(m.type).endsWith('Progress') && m.visible) return true;
+        return false; }""", timeout=60000)
+    t_bar = time.monotonic() - t0
     wait_text(page, re.compile(r"Preparing the data|Differential evolution starting|Run 1 · generation"), 60)
     t_first = time.monotonic() - t0
     wait_text(page, RUNNING, timeout=120)
     t_gen = time.monotonic() - t0
-    print(f"click -> Run disabled {t_disabled:.2f} s, -> first progress text {t_first:.2f} s, "
-          f"-> first generation shown {t_gen:.2f} s")
+    print(f"click -> Run disabled {t_disabled:.2f} s, -> progress bar shown {t_bar:.2f} s, "
+          f"-> first progress text {t_first:.2f} s, -> first generation shown {t_gen:.2f} s")
     shot(page, "walk_01_running")
     # one fit, no "a fit is running" error from the second click
     assert page.get_by_text("a fit is running").count() == 0
@@ -121,6 +126,9 @@ def test_a_method_g_view_has_no_method_s_control_and_no_old_result(page):
     assert page.get_by_role("button", name="Result JSON").is_disabled()
     for card in ("3 · Fit settings", "4 · Model and arc"):
         open_card(page, card)
+    # the cards are open and drawn before anything is read as hidden
+    page.get_by_label("Arc length, s", exact=True).wait_for(timeout=60000)
+    page.get_by_label("Tolerance (of J)", exact=True).wait_for(timeout=60000)
     for label in ("Albedo model", "Albedo profile", "Earth shadow", "Max gap, s", "Tolerance, A²"):
         assert not page.get_by_label(label, exact=True).is_visible(), label
     assert page.get_by_label("Tolerance (of J)", exact=True).is_visible()

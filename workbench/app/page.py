@@ -117,8 +117,13 @@ class ReconApp(pn.viewable.Viewer):
                                        description="Start the fit with the settings below")
         self.w_stop = pn.widgets.Button(label="■ Stop", color="danger", width=170, height=42, disabled=True,
                                         description="End the fit now, keeping the best solution so far")
-        # disabled in the browser at the click, before the server has seen it: no double start
-        self.w_run.js_on_click(code="source.disabled = true")
+        # the run's progress under the buttons (the Fit tab has the details)
+        self.run_bar = pn.indicators.Progress(value=-1, max=100, visible=False, sizing_mode="stretch_width",
+                                              height=10, margin=(0, 10), bar_color="primary")
+        # at the click, in the browser, before the server has seen it: Run disabled (no double
+        # start) and the bar shown, whatever the server's load
+        self.w_run.js_on_click(args={"bar": self.run_bar},
+                               code="source.disabled = true; bar.visible = true; bar.active = true")
         self.run_reason = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10),
                                            styles={"font-size": "12px"})
         self.status = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10))
@@ -135,7 +140,7 @@ class ReconApp(pn.viewable.Viewer):
 
     def _build_layout(self):
         self.sidebar = pn.Column(
-            pn.Row(self.w_run, self.w_stop), self.run_reason, self.problems, self.status, self.frame_note,
+            pn.Row(self.w_run, self.w_stop), self.run_bar, self.run_reason, self.problems, self.status, self.frame_note,
             self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card, self.a11y,
             sizing_mode="stretch_width")
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
@@ -356,6 +361,7 @@ class ReconApp(pn.viewable.Viewer):
     def _set_running(self, running):
         """Run/Stop buttons; the inputs are locked while a fit runs."""
         self._running = running
+        self.run_bar.param.update(visible=running, value=-1)
         self.w_stop.disabled = not running
         for w in self._inputs:
             w.disabled = running
@@ -391,6 +397,8 @@ class ReconApp(pn.viewable.Viewer):
     def _apply_snapshot(self, snap):
         s = self.session
         self.fit_tab.show_progress(snap, s.per_stage_progress, s.free_names(s.run_case))
+        bar = self.fit_tab.bar
+        self.run_bar.param.update(value=bar.value, max=bar.max, bar_color=bar.bar_color)
         if snap.model is not None and snap.progress is not None:
             try:
                 self._live_view3d(snap.progress.best)

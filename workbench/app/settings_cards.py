@@ -133,8 +133,8 @@ class FitSettingsCard(pn.viewable.Viewer):
             pn.GridBox(self.w_population, self.w_max_gen, self.w_min_gen, self.w_patience,
                        self.w_F, self.w_cr, self.w_tol, self.w_restarts, self.w_seed, self.w_strategy,
                        ncols=3),
-            self.w_polish, title="3 · Fit settings (differential evolution)", collapsed=True,
-            sizing_mode="stretch_width")
+            pn.Column(self.w_polish, margin=0),      # a card restores its direct children's visibility
+            title="3 · Fit settings (differential evolution)", collapsed=True, sizing_mode="stretch_width")
 
     def __panel__(self):
         return self._layout
@@ -178,10 +178,11 @@ class ModelCard(pn.viewable.Viewer):
         self._by_setting = {"albedo": [self.w_albedo], "albedo_profile": [self.w_profile],
                             "shadow": [self.w_shadow], "torques": [self.torques_label, self.w_torques],
                             "duration_s": [self.w_duration], "step_s": [self.w_step], "max_gap_s": [self.w_gap]}
+        # in a Column: a card restores its direct children's visibility when it opens
         self._layout = pn.Card(
-            pn.Row(self.w_albedo, self.w_profile), self.w_shadow,
-            self.torques_label, self.w_torques,
-            pn.Row(self.w_duration, self.w_step, self.w_gap), self.unused_note,
+            pn.Column(pn.Row(self.w_albedo, self.w_profile), self.w_shadow, self.torques_label, self.w_torques,
+                      pn.Row(self.w_duration, self.w_step, self.w_gap), self.unused_note,
+                      sizing_mode="stretch_width", margin=0),
             title="4 · Model and arc", collapsed=True, sizing_mode="stretch_width")
 
     def __panel__(self):
@@ -200,8 +201,8 @@ class ModelCard(pn.viewable.Viewer):
             for w in widgets:
                 w.visible = setting in method.reads
         hidden = [s for s in self._by_setting if s not in method.reads]
-        self.unused_note.object = (f"Method {method.letter} ({method.label}) does not use the albedo, shadow, "
-                                   "torque or arc settings it does not show." if hidden else "")
+        self.unused_note.object = (f"Method {method.letter} ({method.label}) reads only the settings shown "
+                                   "here." if hidden else "")
 
 
 class PanelsCard(pn.viewable.Viewer):
