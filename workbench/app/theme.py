@@ -60,11 +60,11 @@ class ThemeSwitch(pn.viewable.Viewer):
     def __init__(self, snapshot, **params):
         super().__init__(**params)
         self.snapshot = snapshot
-        self.w_dark = pn.widgets.Switch(value=current_theme() == "dark", width=40, margin=(12, 4, 0, 10),
-                                        label="Dark theme")
+        self.w_dark = pn.widgets.Switch(value=current_theme() == "dark", label="Dark theme", width=150,
+                                        margin=(14, 10, 0, 10),
+                                        stylesheets=[":host, label { color: white; white-space: nowrap; }"])
         self.w_dark.param.watch(self._switch, "value")
-        self._layout = pn.Row(pn.pane.HTML("<span style='color:white'>Dark theme</span>", margin=(14, 0, 0, 0)),
-                              self.w_dark, margin=0)
+        self._layout = self.w_dark
 
     def __panel__(self):
         return self._layout

@@ -451,10 +451,7 @@ def live_fit_figure(t_raw, y_raw, columns, t_model, y_model, imax_a=None, width=
         c = PANEL_COLORS[j % 10]
         f.line("t_min", f"m{j}", source=source, color=c, line_width=2, legend_label=name)
         f.scatter(_minutes(t_raw), y_raw[:, j], size=4, color=c, alpha=0.8, legend_label=name)
-    f.legend.orientation = "horizontal"
-    f.legend.location = "top_left"
-    f.legend.click_policy = "hide"
-    f.legend.label_text_font_size = "8pt"
+    _legend_outside(f, "below", "horizontal")
     return f, source
 
 
