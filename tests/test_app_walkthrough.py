@@ -64,6 +64,9 @@ def test_run_disables_itself_at_the_click_and_progress_shows_at_once(page):
     wait_text(page, re.compile(r"Case aist-like"))
     # a run that cannot end by itself: it is still running when its state is read
     fast_settings(page, **{"Max generations": 100_000, "Min generations": 100_000})
+    # the click's time, read in the page (clicks are composed events: they reach the document)
+    page.evaluate("""() => document.addEventListener('click',
+        () => { if (window.__wb_click === undefined) window.__wb_click = performance.now(); }, true)""")
     t0 = time.monotonic()
     run_button(page).dblclick()
     page.wait_for_function("""() => {
@@ -76,12 +79,21 @@ def test_run_disables_itself_at_the_click_and_progress_shows_at_once(page):
             if (String(m.type).endsWith('Progress') && m.visible) return true;
         return false; }""", timeout=60000)
     t_bar = time.monotonic() - t0
+    # in the page: from the click to a drawn progress bar (a <progress> element with a size)
+    bar_ms = page.wait_for_function("""() => {
+        function* walk(r) {
+            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
+        for (const e of walk(document))
+            if (e.tagName === 'PROGRESS' && e.getBoundingClientRect().height > 0)
+                return performance.now() - window.__wb_click;
+        return false; }""", timeout=60000).json_value()
     wait_text(page, re.compile(r"Preparing the data|Differential evolution starting|Run 1 · generation"), 60)
     t_first = time.monotonic() - t0
     wait_text(page, RUNNING, timeout=120)
     t_gen = time.monotonic() - t0
-    print(f"click -> Run disabled {t_disabled:.2f} s, -> progress bar shown {t_bar:.2f} s, "
-          f"-> first progress text {t_first:.2f} s, -> first generation shown {t_gen:.2f} s")
+    print(f"in the page: click -> progress bar drawn {bar_ms:.0f} ms; seen by the test: Run disabled "
+          f"{t_disabled:.2f} s, bar {t_bar:.2f} s, first progress text {t_first:.2f} s, first generation "
+          f"{t_gen:.2f} s after the double click began")
     shot(page, "walk_01_running")
     # one fit, no "a fit is running" error from the second click
     assert page.get_by_text("a fit is running").count() == 0
