@@ -513,3 +513,101 @@ class FitSession(BackgroundJob):
         if case.telemetry_file is not None:
             head.append(f"# (the telemetry file {Path(case.telemetry_file).name} must lie beside this file)")
         return "\n".join(head) + "\n\n" + dump_case(case)
+
+    # ---------------------------------------------------------------- session files
+    # (the runs are kept by workbench.app.run_history; the file format is
+    # workbench.app.session_file's)
+
+    def case_folder(self):
+        """The case's folder under the bundled data (``"aist-like"``), where its
+        relative file names resolve; None when it lies elsewhere."""
+        try:
+            return self.case.base_dir.resolve().relative_to(Path(DATA).resolve()).as_posix()
+        except ValueError:
+            return None
+
+    def session_file(self, runs):
+        """The text of a session file: the case as edited, the telemetry and ``runs``
+        (:func:`workbench.app.session_file.write_session`)."""
+        from workbench.app.session_file import SavedTelemetry, write_session
+        tel = None
+        if self.telemetry_bytes is not None:
+            tel = SavedTelemetry(self.telemetry_name or "telemetry.csv", self.telemetry_bytes,
+                                 self.telemetry_uploaded)
+        return write_session(dump_case(self.case), list(runs), tel, self.case_folder())
+
+    def load_session_file(self, data, filename="session.wbsession.json"):
+        """Restore the case, the telemetry and the runs of a session file.
+
+        The case and the telemetry go through the loaders of a case TOML and
+        of an upload, so every setting is validated as usual. Each run's
+        result is rebuilt by evaluating the model at its saved estimate on
+        the telemetry it fitted (:func:`workbench.methods.restore.restore_result`);
+        a run of a method that cannot be restored keeps its saved numbers.
+        On any error nothing changes.
+
+        Returns
+        -------
+        list of workbench.app.run_history.Run
+        """
+        from workbench.app.session_file import read_session
+        from workbench.methods.restore import restorable, restore_result
+        self._require_idle()
+        if data is None or len(data) == 0:
+            raise InputError("the uploaded file is empty", filename)
+        self._check_size(data, filename)
+        doc = read_session(data, filename)
+        base = self._session_base(doc.case_folder, filename)
+        trial = FitSession()
+        trial.max_upload_bytes = self.max_upload_bytes
+        trial._set_case(self._session_case(doc.case_toml, base, f"{filename}, case.toml"), f"session {filename}")
+        if doc.telemetry is not None:
+            trial.load_telemetry(doc.telemetry.data, doc.telemetry.name)
+            trial.telemetry_uploaded = doc.telemetry.uploaded
+        for i, run in enumerate(doc.runs):
+            where = f"runs[{i}]"
+            run.case = self._session_case(run.case_toml, base, f"{filename}, {where}.case_toml")
+            case = run.case
+            if run.result_doc is None or not restorable(case):
+                continue
+            if run.telemetry_bytes is None:
+                raise InputError("a run to show again needs the telemetry it fitted", filename,
+                                 f"key {where}.telemetry_sha256")
+            tel = _with_normals(case, self._read_telemetry(run.telemetry_bytes, run.telemetry_name, case))
+            run.result = restore_result(case, tel, run.result_doc, source=filename, where=f"{where}.result")
+        # commit: only now does the session change
+        for k in ("base_case", "case", "case_label", "telemetry", "telemetry_bytes", "telemetry_name",
+                  "telemetry_uploaded"):
+            setattr(self, k, getattr(trial, k))
+        self.problem = None
+        self.result = None
+        self.run_case = None
+        self.status = "idle"
+        self.error = ""
+        return doc.runs
+
+    @staticmethod
+    def _session_base(folder, filename):
+        """The folder a session file's relative file names resolve in."""
+        if folder is None:
+            return DATA / DEFAULT_CASE
+        base = (Path(DATA) / folder).resolve()
+        if Path(folder).is_absolute() or ".." in Path(folder).parts or not base.is_dir():
+            raise InputError(f"{folder!r} is not a folder of the bundled data here", filename, "key case.folder")
+        return base
+
+    @staticmethod
+    def _session_case(text, base, source):
+        """A case from a session file's TOML text, read like a case file."""
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"invalid TOML: {e}", source) from None
+        return case_from_dict(doc, source=source, base_dir=base, allowed_dirs=ALLOWED_DIRS)
+
+    def show_run(self, result, run_case):
+        """Make a kept run's result the session's (the Result tab's downloads are of it)."""
+        self._require_idle()
+        self.result = result
+        self.run_case = run_case
+        self.status = "cancelled" if result.cancelled else "done"

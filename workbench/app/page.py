@@ -25,6 +25,7 @@ from workbench.app.data_tab import DataTab
 from workbench.app.fit_session import FitSession
 from workbench.app.fit_tab import LiveFitTab
 from workbench.app.result_tab import ResultTab
+from workbench.app.runs_tab import RunsTab
 from workbench.app.serving import (
     app_logger,
     memory_figures,
@@ -102,6 +103,7 @@ class ReconApp(pn.viewable.Viewer):
         self.result_tab = ResultTab(self.session)
         self.view3d = View3DTab(self.guard)
         self.campaign = CampaignTab(lambda: self.session.case, self.guard, self.show_error, self.loop)
+        self.runs_tab = RunsTab(self.session, on_show=self._show_result_tab, on_load=self._on_load, guard=self.guard)
         for part, names in WIDGETS.items():
             for name in names:
                 setattr(self, name, getattr(getattr(self, part), name))
@@ -124,7 +126,8 @@ class ReconApp(pn.viewable.Viewer):
             self.case_card, self.params_card, self.de_card, self.model_card, self.panels_card,
             sizing_mode="stretch_width")
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
-                            ("3-D view", self.view3d), ("Campaign", self.campaign), dynamic=False,
+                            ("3-D view", self.view3d), ("Campaign", self.campaign), ("Runs", self.runs_tab),
+                            dynamic=False,
                             sizing_mode="stretch_width")
         # scrolls itself, so a tab switch can also scroll back to the top
         self.main = pn.Column(pn.Row(self.alert, self.w_dismiss, sizing_mode="stretch_width"), self.tabs,
@@ -306,6 +309,7 @@ class ReconApp(pn.viewable.Viewer):
             # the (large) result goes out in a later message, so this text shows at once
             self.loop.schedule(lambda: self.guard(lambda: self._show_result_tab(r)))
         self.set_status()
+        self.guard(lambda: self.runs_tab.add_run(self.session))
 
     def _show_result_tab(self, r):
         self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r))

@@ -1,0 +1,219 @@
+"""A saved result shown again: the model evaluated at its saved estimate, no search.
+
+A result JSON (``to_json()`` of a method's result, ``docs/formats.md``)
+keeps the estimate, its sigmas, the fit's verdict and its history, but not
+the problem nor the model curves the plots need. :func:`restore_result`
+builds the problem again from the run's case and telemetry and evaluates the
+model once at the saved estimate; every number the fit reported (sigmas,
+correlation, J, chi-square, the verdict and its message) is kept as saved.
+
+Methods S and G can be restored this way. The free tumbler cannot: its
+result carries the per-panel scales and offsets solved inside every
+candidate evaluation of its own search, so :func:`restorable` is False for
+it and a saved run of it keeps its numbers only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from workbench.core.errors import InputError
+from workbench.core.sensors import antenna_axis_orbital
+from workbench.fit.attitude import initial_quaternion
+from workbench.fit.search import Minimum
+from workbench.methods.gnss import GnssResult, build_gnss_problem
+from workbench.methods.registry import method_of
+from workbench.methods.solar import SolarResult
+from workbench.methods.solar import build_problem as build_solar_problem
+
+
+class _Doc:
+    """Typed reads of a result JSON document; a bad entry is an :class:`InputError`
+    naming ``source`` and the key (``where`` is the document's place in its file)."""
+
+    def __init__(self, doc, source, where):
+        if not isinstance(doc, dict):
+            raise InputError("the saved result is not a JSON object", source, f"key {where}")
+        self.doc, self.source, self.where = doc, source, where
+
+    def fail(self, key, message):
+        raise InputError(message, self.source, f"key {self.where}.{key}")
+
+    def get(self, key):
+        if key not in self.doc:
+            self.fail(key, "missing")
+        return self.doc[key]
+
+    def number(self, key, value=None):
+        """A float (JSON null: NaN, the writer's non-finite value)."""
+        v = self.get(key) if value is None else value
+        if v is None:
+            return math.nan
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(key, f"expected a number, got {type(v).__name__}")
+        return float(v)
+
+    def integer(self, key):
+        v = self.get(key)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(key, f"expected an integer, got {type(v).__name__}")
+        return v
+
+    def flag(self, key):
+        v = self.get(key)
+        if not isinstance(v, bool):
+            self.fail(key, f"expected true or false, got {type(v).__name__}")
+        return v
+
+    def text(self, key):
+        v = self.get(key)
+        if not isinstance(v, str):
+            self.fail(key, f"expected a string, got {type(v).__name__}")
+        return v
+
+    def listing(self, key):
+        v = self.get(key)
+        if not isinstance(v, list):
+            self.fail(key, f"expected a list, got {type(v).__name__}")
+        return v
+
+
+def _estimate(d, pmap):
+    """The saved free parameters as the problem's vector ``x``, and their sigmas."""
+    free = d.listing("free")
+    if free != list(pmap.free):
+        d.fail("free", f"the saved free parameters ({', '.join(map(str, free)) or 'none'}) are not those of "
+                       f"the run's case ({', '.join(pmap.free) or 'none'})")
+    params = d.get("parameters")
+    if not isinstance(params, dict):
+        d.fail("parameters", "expected a table of parameters")
+    x, sigma = [], {}
+    for n in pmap.free:
+        e = params.get(n)
+        if not isinstance(e, dict) or "value" not in e:
+            d.fail(f"parameters.{n}", "missing (or without its value)")
+        x.append(d.number(f"parameters.{n}.value", e["value"]))
+        sigma[n] = d.number(f"parameters.{n}.sigma", e.get("sigma"))
+    x = np.array(x, dtype=float)
+    if not np.all(np.isfinite(x)):
+        d.fail("parameters", "a saved estimate is not a finite number")
+    return x, sigma
+
+
+def _correlation(d, n):
+    c = d.listing("correlation")
+    try:
+        a = np.array([[math.nan if v is None else float(v) for v in row] for row in c], dtype=float)
+    except (TypeError, ValueError):
+        d.fail("correlation", "expected a square table of numbers")
+    if a.shape != (n, n):
+        d.fail("correlation", f"expected {n} x {n} numbers, got the shape {a.shape}")
+    return a
+
+
+def _history(d):
+    out = []
+    for i, h in enumerate(d.listing("history")):
+        if not (isinstance(h, list) and len(h) == 2):
+            d.fail(f"history[{i}]", "expected [generation, J]")
+        out.append((int(d.number(f"history[{i}]", h[0])), d.number(f"history[{i}]", h[1])))
+    return out
+
+
+def _minima(d, pmap, x, J, chi2):
+    """The saved estimate first, then the other distinct minima the fit reported."""
+    out = [Minimum(x=x, J=J, J_raw=J, chi2=chi2, q0=initial_quaternion(pmap, x), source="the saved estimate")]
+    for i, m in enumerate(d.listing("minima")):
+        md = _Doc(m, d.source, f"{d.where}.minima[{i}]")
+        vals = md.get("values")
+        if not isinstance(vals, dict) or any(n not in vals for n in pmap.free):
+            md.fail("values", "expected a value of every free parameter")
+        xm = np.array([md.number(f"values.{n}", vals[n]) for n in pmap.free], dtype=float)
+        Jm = md.number("J")
+        out.append(Minimum(x=xm, J=Jm, J_raw=Jm, chi2=md.number("chi2_reduced"),
+                           q0=initial_quaternion(pmap, xm), source=md.text("source")))
+    return out
+
+
+def _common(d, problem):
+    """The fields of :class:`~workbench.fit.results.FitResult` from the document,
+    the motion from the model at the saved estimate."""
+    pmap = problem.pmap
+    x, sigma = _estimate(d, pmap)
+    J, chi2 = d.number("J"), d.number("chi2_reduced")
+    q, w = problem.histories(x[None, :])
+    return x, dict(
+        case=problem.case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=sigma,
+        correlation=_correlation(d, pmap.n_free), J=J, n_points=d.integer("n_points"),
+        sigma_fit=d.number("sigma_fit"), chi2=chi2, floor_reached=d.flag("noise_floor_reached"),
+        generations=d.integer("generations"), evaluations=d.integer("evaluations"),
+        wall_s=d.number("wall_s"), history=_history(d), minima=_minima(d, pmap, x, J, chi2),
+        t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=d.flag("cancelled"), message=d.text("message"),
+        problem=problem)
+
+
+def _restore_solar(case, telemetry, d):
+    problem = build_solar_problem(case, telemetry)
+    x, common = _common(d, problem)
+    noise = [d.number("noise_sigma_a", v) for v in d.listing("noise_sigma_a")]
+    if len(noise) != len(case.panel_columns):
+        d.fail("noise_sigma_a", f"expected {len(case.panel_columns)} numbers (one per panel)")
+    return SolarResult(
+        **common, J_smoothed=d.number("J_smoothed"), n_smoothed=d.integer("n_smoothed"),
+        sigma_rel=d.number("sigma_rel"), noise_sigma=np.array(noise, dtype=float),
+        model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0])
+
+
+def _restore_gnss(case, telemetry, d):
+    problem = build_gnss_problem(case, telemetry)
+    x, common = _common(d, problem)
+    # the noise floor of the axis residual as the fit measured it (a bootstrap)
+    problem.sigma_axis = math.radians(d.number("axis_expected_error_deg"))
+    return GnssResult(
+        **common, axis_model_O=antenna_axis_orbital(common["q"], problem.axis_B),
+        axis_fit=problem.zeta(x[None, :])[0], axis_noise_rad=float(problem.sigma_axis),
+        misclassified=d.number("misclassified_fraction"))
+
+
+#: Method name -> ``restore(case, telemetry, doc)``; a method not listed keeps its saved numbers only.
+RESTORERS = {"solar": _restore_solar, "gnss": _restore_gnss}
+
+
+def restorable(case):
+    """Whether a saved result of ``case``'s method can be shown again (:func:`restore_result`)."""
+    return method_of(case).name in RESTORERS
+
+
+def restore_result(case, telemetry, doc, source="result JSON", where="result"):
+    """The result of a saved run, its model evaluated at the saved estimate.
+
+    Parameters
+    ----------
+    case : workbench.io.case.Case
+        The run's case (as it was run, before dead parameters were fixed).
+    telemetry : object
+        The telemetry the run fitted, as read for ``case``.
+    doc : dict
+        The run's result JSON (``to_json()``).
+    source, where : str
+        The file and the document's key in it, for messages.
+
+    Returns
+    -------
+    SolarResult or GnssResult
+        With the saved sigmas, correlation, J, chi-square, verdict, message
+        and history; the motion and the model from the saved estimate.
+
+    Raises
+    ------
+    InputError
+        A missing or malformed entry (named by its key), or a method that
+        cannot be restored (:func:`restorable`).
+    """
+    name = method_of(case).name
+    if name not in RESTORERS:
+        raise InputError(f"a saved result of method {name} cannot be shown again without a re-run", source,
+                         f"key {where}")
+    return RESTORERS[name](case, telemetry, _Doc(doc, source, where))
