@@ -91,8 +91,8 @@ class RunsTab(pn.viewable.Viewer):
         self.runs_table = pn.widgets.Tabulator(pd.DataFrame(columns=TABLE_COLUMNS), disabled=True,
                                                show_index=False, selectable="checkbox-single",
                                                sizing_mode="stretch_width", height=260)
-        self.w_a = pn.widgets.Select(name="Run A", options={}, width=300)
-        self.w_b = pn.widgets.Select(name="Run B", options={}, width=300)
+        self.w_a = pn.widgets.Select(label="Run A", options={}, width=300)
+        self.w_b = pn.widgets.Select(label="Run B", options={}, width=300)
         self.w_show_a = pn.widgets.Button(label="Show A in the Result tab", width=200, disabled=True)
         self.w_show_b = pn.widgets.Button(label="Show B in the Result tab", width=200, disabled=True)
         self.compare_note = pn.pane.Markdown("", sizing_mode="stretch_width")
