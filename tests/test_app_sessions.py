@@ -36,6 +36,7 @@ from workbench.app.run_history import (
     RunHistory,
     comparable,
     compare_parameters,
+    residual_series,
 )
 from workbench.app.session_file import read_session
 from workbench.core.errors import InputError
@@ -263,6 +264,55 @@ def test_a_session_file_is_read_with_every_run_and_the_telemetry_it_names(two_ru
     assert [r.number for r in doc.runs] == [1, 2] and all(r.telemetry_bytes == telemetry_bytes for r in doc.runs)
 
 
+def _saved_and_loaded(app, name):
+    """A fresh page that loaded ``app``'s session file (and the file's JSON)."""
+    text = app.session.session_file(app.runs_tab.history)
+    other = ReconApp()
+    other.runs_tab.load(text.encode(), name)
+    return other, json.loads(text)
+
+
+def test_a_gnss_run_comes_back_with_its_axis_fit():
+    app = ReconApp(case_name="gnss-demo")
+    for k, v in {"w_population": 20, "w_max_gen": 10, "w_min_gen": 0, "w_restarts": 1, "w_polish": False}.items():
+        getattr(app, k).value = v
+    _run(app)
+    other, saved = _saved_and_loaded(app, "gnss.wbsession.json")
+    o, r = app.runs_tab.history.runs[0].result, other.runs_tab.history.runs[0].result
+    assert other.session.case.method == "gnss" and other.session.telemetry_bytes == app.session.telemetry_bytes
+    for n, e in saved["runs"][0]["result"]["parameters"].items():
+        assert r.values[n] == pytest.approx(e["value"], rel=1e-12, abs=1e-15), n
+        if not e.get("fixed"):
+            assert r.sigma[n] == pytest.approx(e["sigma"], rel=1e-12), n
+    # truth: the original run's fitted axis and its residual angles
+    np.testing.assert_allclose(r.axis_fit, o.axis_fit, rtol=0, atol=1e-12)
+    assert r.axis_noise_rad == pytest.approx(o.axis_noise_rad, rel=1e-12)
+    ra, ro = residual_series(r), residual_series(o)
+    assert ra.channels == ["antenna axis"] and ra.unit == "deg"
+    np.testing.assert_allclose(ra.values[0], ro.values[0], rtol=0, atol=1e-9)
+
+
+def test_a_free_tumbler_run_keeps_its_numbers_and_says_its_plots_need_a_re_run():
+    app = ReconApp(case_name="birds-uguisu")
+    for k, v in {"w_population": 20, "w_max_gen": 20, "w_restarts": 1}.items():
+        getattr(app, k).value = v
+    _run(app)
+    app.w_seed.value = 9
+    _run(app)
+    other, _ = _saved_and_loaded(app, "birds.wbsession.json")
+    assert not other.alert.visible, other.alert.object
+    tab = other.runs_tab
+    assert tab.runs_table.value["plots"].tolist() == ["need a re-run"] * 2
+    assert tab.w_show_a.disabled and tab.w_show_b.disabled and not tab.residual_pane.objects
+    assert "need a re-run" in tab.compare_note.object
+    # the parameters are compared from the saved numbers: those of the runs made here
+    made = compare_parameters(*app.runs_tab.history.runs)
+    again = compare_parameters(*tab.history.runs)
+    assert again.equals(made)
+    with pytest.raises(InputError, match="run it again"):
+        tab.show(1)
+
+
 # --------------------------------------------------------------------------
 # in the browser (the helpers of tests/test_app_browser.py, in short)
 
@@ -270,7 +320,7 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 #: A fit of a few seconds on the sample's arc (typed into the widgets).
-FAST = {"Population": 40, "Max generations": 40, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
+FAST = {"Population": 30, "Max generations": 20, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
 
 
 @pytest.fixture(scope="module")
@@ -299,6 +349,11 @@ def wait_text(pg, pattern, timeout=120):
     pg.get_by_text(pattern).first.wait_for(timeout=timeout * 1000)
 
 
+def active_tab(pg, name):
+    """Wait until the page's active tab is ``name``."""
+    pg.locator(".bk-tab.bk-active", has_text=name).first.wait_for(timeout=120000)
+
+
 def fast_settings(pg, seed):
     """Type the small fit settings into the 'Fit settings' card."""
     pg.get_by_text("3 · Fit settings").first.click()
@@ -317,12 +372,17 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     pg = ctx.new_page()
     open_app(pg, panel_server["url"])
     wait_text(pg, re.compile(r"Case aist-like"))
-    for seed in (3, 4):
+    for k, seed in enumerate((3, 4), start=1):
         fast_settings(pg, seed)
         pg.get_by_role("button", name="▶ Run fit").click()
         wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=120)
+        # the run is kept (its Runs tab, hidden, names it run B), then the Result tab
+        # comes up, which is the last thing the page does for a run
+        pg.get_by_text(re.compile(rf"B = #{k} aist-like")).first.wait_for(state="attached", timeout=120000)
+        active_tab(pg, "Result")
         wait_text(pg, "Estimated parameters")
     pg.get_by_text("Runs", exact=True).first.click()
+    active_tab(pg, "Runs")
     wait_text(pg, "Residuals, measured - model current: A and B")
     with pg.expect_download(timeout=60000) as dl:
         pg.get_by_text("Save session", exact=True).click()
@@ -334,10 +394,14 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     pg.reload()
     pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=120000)
     pg.get_by_text("Runs", exact=True).first.click()
+    active_tab(pg, "Runs")
     wait_text(pg, "No runs yet")
     pg.locator("input[type=file][accept='.json']").set_input_files(str(path))
     wait_text(pg, "Residuals, measured - model current: A and B")
+    # both runs are back in the runs table
+    pg.locator(".tabulator-row").filter(has_text="aist-like").nth(1).wait_for(timeout=60000)
     assert pg.get_by_text(re.compile(r"^Problem:")).count() == 0
+    pg.get_by_text("Compare two runs").first.scroll_into_view_if_needed()
     time.sleep(1.0)
     shot(pg, "sessions_runs_compare_1280")
     pg.set_viewport_size({"width": 1920, "height": 1080})
@@ -345,6 +409,7 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     shot(pg, "sessions_runs_compare_1920")
     pg.set_viewport_size({"width": 1280, "height": 800})
     pg.get_by_role("button", name="Show B in the Result tab").click()
+    active_tab(pg, "Result")
     wait_text(pg, "Estimated parameters")
     wait_text(pg, "Measured vs model currents per panel")
     time.sleep(1.0)

@@ -90,7 +90,7 @@ class RunsTab(pn.viewable.Viewer):
         self.note = pn.pane.Markdown("", sizing_mode="stretch_width", styles={"font-size": "12px"})
         self.runs_table = pn.widgets.Tabulator(pd.DataFrame(columns=TABLE_COLUMNS), disabled=True,
                                                show_index=False, selectable="checkbox-single",
-                                               sizing_mode="stretch_width", height=260)
+                                               sizing_mode="stretch_width")
         self.w_a = pn.widgets.Select(label="Run A", options={}, width=300)
         self.w_b = pn.widgets.Select(label="Run B", options={}, width=300)
         self.w_show_a = pn.widgets.Button(label="Show A in the Result tab", width=200, disabled=True)
