@@ -310,7 +310,7 @@ def test_a_free_tumbler_run_keeps_its_numbers_and_says_its_plots_need_a_re_run()
     again = compare_parameters(*tab.history.runs)
     assert again.equals(made)
     with pytest.raises(InputError, match="run it again"):
-        tab.show(1)
+        tab.show_run(1)
 
 
 # --------------------------------------------------------------------------

@@ -521,6 +521,8 @@ class FitSession(BackgroundJob):
     def case_folder(self):
         """The case's folder under the bundled data (``"aist-like"``), where its
         relative file names resolve; None when it lies elsewhere."""
+        if self.case is None:
+            return None
         try:
             return self.case.base_dir.resolve().relative_to(Path(DATA).resolve()).as_posix()
         except ValueError:
@@ -530,6 +532,8 @@ class FitSession(BackgroundJob):
         """The text of a session file: the case as edited, the telemetry and ``runs``
         (:func:`workbench.app.session_file.write_session`)."""
         from workbench.app.session_file import SavedTelemetry, write_session
+        if self.case is None:
+            raise InputError("no case loaded: nothing to save", "session")
         tel = None
         if self.telemetry_bytes is not None:
             tel = SavedTelemetry(self.telemetry_name or "telemetry.csv", self.telemetry_bytes,

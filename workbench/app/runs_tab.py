@@ -103,8 +103,8 @@ class RunsTab(pn.viewable.Viewer):
         self.runs_table.param.watch(self._on_selection, "selection")
         self.w_a.param.watch(lambda e: self.compare(), "value")
         self.w_b.param.watch(lambda e: self.compare(), "value")
-        self.w_show_a.on_click(lambda e: self.guard(lambda: self.show(self.w_a.value)))
-        self.w_show_b.on_click(lambda e: self.guard(lambda: self.show(self.w_b.value)))
+        self.w_show_a.on_click(lambda e: self.guard(lambda: self.show_run(self.w_a.value)))
+        self.w_show_b.on_click(lambda e: self.guard(lambda: self.show_run(self.w_b.value)))
         self._layout = pn.Column(
             pn.Row(self.w_save, self.load_info, self.w_load),
             pn.pane.Markdown(f"### Runs of this session (the last {self.history.limit} are kept)"),
@@ -208,7 +208,7 @@ class RunsTab(pn.viewable.Viewer):
         self.residual_pane.objects = [pn.pane.Markdown(f"### Residuals, {html.escape(ra.title)}: A and B"),
                                       grid(figs)]
 
-    def show(self, number):
+    def show_run(self, number):
         """Show run ``number`` in the Result tab (its result becomes the session's)."""
         run = self._run(number)
         if run is None:

@@ -76,7 +76,7 @@ def write_session(case_toml, runs, telemetry=None, case_folder=None):
     -------
     str
     """
-    files = {}
+    files: dict[str, dict] = {}
 
     def keep(name, data):
         if data is None:
@@ -163,7 +163,7 @@ def read_session(data, source=FILENAME):
     version = rd.get(doc, "version", "", (int,))
     if version != VERSION:
         rd.fail("version", f"version {version} is not supported (this workbench reads version {VERSION})")
-    files = {}
+    files: dict[str, tuple[str, bytes]] = {}
     for i, f in enumerate(rd.get(doc, "files", "", (list,))):
         where = f"files[{i}]"
         name = rd.get(f, "name", where, (str,))
