@@ -117,6 +117,12 @@ def test_the_history_lists_the_runs_in_order_with_their_status(two_runs):
     assert (two_runs.runs_tab.w_a.value, two_runs.runs_tab.w_b.value) == (1, 2)
     titles = [f.object.title.text for f in two_runs.runs_tab.residual_pane.select(pn.pane.Bokeh)]
     assert len(titles) == 6 and all("measured - model" in t for t in titles)
+    # ticking rows of the table picks the runs to compare (A the earlier)
+    two_runs.runs_tab.runs_table.selection = [1, 0]
+    assert (two_runs.runs_tab.w_a.value, two_runs.runs_tab.w_b.value) == (1, 2)
+    two_runs.runs_tab.runs_table.selection = [1]
+    assert two_runs.runs_tab.w_a.value == 2 and "same run" in two_runs.runs_tab.compare_note.object
+    two_runs.runs_tab.w_a.value = 1
 
 
 def test_a_stopped_failed_and_unconverged_run_get_their_status_and_the_oldest_is_dropped(two_runs):
@@ -407,6 +413,9 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     pg.set_viewport_size({"width": 1920, "height": 1080})
     time.sleep(1.0)
     shot(pg, "sessions_runs_compare_1920")
+    pg.get_by_text("Residuals, measured - model current: A and B").first.scroll_into_view_if_needed()
+    time.sleep(1.0)
+    shot(pg, "sessions_runs_residuals_1920")
     pg.set_viewport_size({"width": 1280, "height": 800})
     pg.get_by_role("button", name="Show B in the Result tab").click()
     active_tab(pg, "Result")
