@@ -278,6 +278,26 @@ def _saved_and_loaded(app, name):
     return other, json.loads(text)
 
 
+def test_a_failed_run_is_listed_saved_and_loaded_with_its_message(monkeypatch):
+    import workbench.methods as est
+
+    def boom(*a, **k):
+        raise RuntimeError("injected failure")
+
+    app = ReconApp()
+    _set_fast(app)
+    monkeypatch.setattr(est, "reconstruct", boom)
+    app.w_run.clicks += 1
+    assert app.session.wait(60) and app.session.status == "error"
+    run = app.runs_tab.history.runs[-1]
+    assert run.status == FAILED and "injected failure" in run.message and run.result is None
+    assert app.runs_tab.runs_table.value["plots"].tolist() == ["none (failed)"]
+    other, saved = _saved_and_loaded(app, "failed.wbsession.json")
+    assert saved["runs"][0]["result"] is None and saved["runs"][0]["J"] is None
+    back = other.runs_tab.history.runs[0]
+    assert back.status == FAILED and back.message == run.message and math.isnan(back.J)
+
+
 def test_a_gnss_run_comes_back_with_its_axis_fit():
     app = ReconApp(case_name="gnss-demo")
     for k, v in {"w_population": 20, "w_max_gen": 10, "w_min_gen": 0, "w_restarts": 1, "w_polish": False}.items():

@@ -55,6 +55,8 @@ def overlay_figures(ra, rb, label_a, label_b, width=420, height=210):
         f.legend.location = "top_left"
         f.legend.background_fill_alpha = 0.6
         f.legend.label_text_font_size = "10px"
+        # one key is enough: the colours are the same in every figure
+        f.legend.visible = not figs
         figs.append(f)
     return figs
 
