@@ -346,7 +346,7 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 #: A fit of a few seconds on the sample's arc (typed into the widgets).
-FAST = {"Population": 30, "Max generations": 20, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
+FAST = {"Population": 20, "Max generations": 15, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,11 @@ from workbench.methods import method_of
 #: Run A and run B in the overlays (colour-blind-safe blue and orange).
 COLORS = ("#0072b2", "#e69f00")
 
+#: Tabulator options of the tab's tables: every row drawn (few rows), not only those
+#: its virtual renderer measured as visible: it measures nothing in a hidden tab, so a
+#: table filled there could stay blank when the tab was opened.
+TABLE_CONFIG = {"renderVertical": "basic"}
+
 
 def _cell(v):
     """A number of the comparison table as text (blank when there is none)."""
@@ -92,14 +97,15 @@ class RunsTab(pn.viewable.Viewer):
         self.note = pn.pane.Markdown("", sizing_mode="stretch_width", styles={"font-size": "12px"})
         self.runs_table = pn.widgets.Tabulator(pd.DataFrame(columns=TABLE_COLUMNS), disabled=True,
                                                show_index=False, selectable="checkbox-single",
-                                               sizing_mode="stretch_width")
+                                               sizing_mode="stretch_width", configuration=TABLE_CONFIG)
         self.w_a = pn.widgets.Select(label="Run A", options={}, width=300)
         self.w_b = pn.widgets.Select(label="Run B", options={}, width=300)
         self.w_show_a = pn.widgets.Button(label="Show A in the Result tab", width=200, disabled=True)
         self.w_show_b = pn.widgets.Button(label="Show B in the Result tab", width=200, disabled=True)
         self.compare_note = pn.pane.Markdown("", sizing_mode="stretch_width")
         self.compare_table = pn.widgets.Tabulator(pd.DataFrame(columns=COMPARISON_COLUMNS), disabled=True,
-                                                  show_index=False, selectable=False, sizing_mode="stretch_width")
+                                                  show_index=False, selectable=False, sizing_mode="stretch_width",
+                                                  configuration=TABLE_CONFIG)
         self.residual_pane = pn.Column(sizing_mode="stretch_width")
         self.w_load.param.watch(self._on_upload, "value")
         self.runs_table.param.watch(self._on_selection, "selection")
