@@ -427,7 +427,8 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     # both runs are back in the runs table
     pg.locator(".tabulator-row").filter(has_text="aist-like").nth(1).wait_for(timeout=60000)
     assert pg.get_by_text(re.compile(r"^Problem:")).count() == 0
-    pg.get_by_text("Compare two runs").first.scroll_into_view_if_needed()
+    # the comparison at the top of the view
+    pg.get_by_text("Compare two runs").first.evaluate("e => e.scrollIntoView({block: 'start'})")
     time.sleep(1.0)
     shot(pg, "sessions_runs_compare_1280")
     pg.set_viewport_size({"width": 1920, "height": 1080})
