@@ -32,11 +32,13 @@ from workbench.app.config import (
     bundled_cases,
 )
 from workbench.app.jobs import BackgroundJob, log
+from workbench.app.session_file import SavedTelemetry, read_session, write_session
 from workbench.core.constellations import load_constellations
 from workbench.core.errors import InputError
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_to_dict, dump_case, load_case
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
+from workbench.methods.restore import restorable, restore_result
 
 #: What a method's telemetry file is, for the message when a loaded file is not one.
 TELEMETRY_KINDS = {"gnss": "a tracked-satellite log (columns time, tracked)",
@@ -546,7 +548,6 @@ class FitSession(BackgroundJob):
     def session_file(self, runs):
         """The text of a session file: the case as edited, the telemetry and ``runs``
         (:func:`workbench.app.session_file.write_session`)."""
-        from workbench.app.session_file import SavedTelemetry, write_session
         if self.case is None:
             raise InputError("no case loaded: nothing to save", "session")
         tel = None
@@ -569,8 +570,6 @@ class FitSession(BackgroundJob):
         -------
         list of workbench.app.run_history.Run
         """
-        from workbench.app.session_file import read_session
-        from workbench.methods.restore import restorable, restore_result
         self._require_idle()
         if data is None or len(data) == 0:
             raise InputError("the uploaded file is empty", filename)

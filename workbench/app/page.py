@@ -39,7 +39,7 @@ from workbench.app.serving import (
 from workbench.app.session_loop import SessionLoop
 from workbench.app.settings import FitSettings
 from workbench.app.settings_cards import FitSettingsCard, ModelCard, PanelsCard, ParametersCard
-from workbench.app.theme import ThemeSwitch
+from workbench.app.theme import ThemeSwitch, take_parked
 from workbench.app.validation import check_settings
 from workbench.app.view3d_tab import View3DTab
 from workbench.core.errors import InputError
@@ -95,6 +95,7 @@ class ReconApp(pn.viewable.Viewer):
             # stop a running fit or campaign, then give its memory back
             pn.state.on_session_destroyed(lambda ctx: (fit.stop(), campaign.stop(), release_memory()))
             self.guard(self._start_view3d)
+            self._restore_parked()
 
     # ---------------------------------------------------------------- parts
 
@@ -160,7 +161,16 @@ class ReconApp(pn.viewable.Viewer):
 
     def session_snapshot(self):
         """The session file of this page (carried over a theme switch), or None."""
-        return None
+        if self.session.case is None or self.session.running:
+            return None
+        return self.session.session_file(self.runs_tab.history)
+
+    def _restore_parked(self):
+        """After a theme switch: take back the session the old page parked (``?restore=TOKEN``)."""
+        token = pn.state.session_args.get("restore", [b""])[0].decode("utf-8", "replace")
+        data = take_parked(token) if token else None
+        if data is not None:
+            self._on_load(lambda: self.runs_tab.load(data, "the session before the theme switch"))
 
     def __panel__(self):
         return pn.Row(pn.Column(self.sidebar, width=430), self.main)
@@ -426,9 +436,11 @@ class ReconApp(pn.viewable.Viewer):
         self.set_status()
         self.guard(lambda: self.runs_tab.add_run(self.session))
 
-    def _show_result_tab(self, r):
+    def _show_result_tab(self, r, started_utc=None):
+        """Result ``r`` in the Result tab and the 3-D view; ``started_utc``: its run's start
+        (default: the session's last run)."""
         self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r),
-                             started_utc=self.session.started_utc)
+                             started_utc=started_utc or self.session.started_utc)
         self._show_tab(2)
 
     def _time_figures(self, figs, r):

@@ -3,7 +3,7 @@
 import html
 import io
 import math
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime
 
 import numpy as np
 import pandas as pd
@@ -74,7 +74,7 @@ class RunsTab(pn.viewable.Viewer):
     ----------
     session : workbench.app.fit_session.FitSession
     on_show : callable, optional
-        ``on_show(result)``: show a run's result in the Result tab (the page's).
+        ``on_show(result, started_utc)``: show a run's result in the Result tab (the page's).
     on_load : callable, optional
         ``on_load(action)``: the page runs ``action()`` (a session load) and
         shows the new state, or the error (default: run it).
@@ -136,9 +136,7 @@ class RunsTab(pn.viewable.Viewer):
         s = session or self.session
         result = s.result if s.status in ("done", "cancelled") else None
         case = s.run_case or s.case
-        end = datetime.now(UTC)
-        wall = getattr(result, "wall_s", None)
-        started = end - timedelta(seconds=wall) if wall is not None and math.isfinite(wall) else end
+        started = s.started_utc or datetime.now(UTC)
         run = self.history.add(result, started, dump_case(case), error=s.error if result is None else None,
                                case_name=case.name, method=method_of(case).name,
                                telemetry_name=s.telemetry_name, telemetry_bytes=s.telemetry_bytes, case=case)
@@ -226,7 +224,7 @@ class RunsTab(pn.viewable.Viewer):
                              "Runs tab")
         self.session.show_run(run.result, run.case)
         if self.on_show is not None:
-            self.on_show(run.result)
+            self.on_show(run.result, run.started_utc)
 
     # ---------------------------------------------------------------- loading
 
