@@ -12,7 +12,9 @@ generous deadline (never a timing):
   and Run is disabled with the reason; fixing them clears it all;
 * in a method-G view no method-S control is shown;
 * after a case switch the last run's result is not shown as the new case's;
-* the tabs are keyboard tabs (``role="tab"``, Enter picks one).
+* the tabs are keyboard tabs (``role="tab"``, Enter picks one);
+* the dark-theme switch reloads the page dark and the session (case and
+  the run) comes back, the plots drawn on the dark background.
 
 Screenshots of every tab at 1280 x 800 and 1920 x 1080 go to
 ``test-artifacts/`` (looked at, not compared).
@@ -35,7 +37,7 @@ from test_app_browser import (  # noqa: F401 - browser is a fixture
 pytestmark = pytest.mark.browser
 
 RUNNING = re.compile(r"Run 1 · generation \d+")
-TABS = ("Data", "Fit (live)", "Result", "3-D view", "Campaign")
+TABS = ("Data", "Fit (live)", "Result", "3-D view", "Campaign", "Runs", "Help")
 
 
 @pytest.fixture()
@@ -178,3 +180,28 @@ def test_screenshots_of_every_tab_at_1280_and_1920(page):
             page.get_by_role("tab", name=name).click()
             time.sleep(1.5)       # let the layout settle for the picture (nothing is asserted on it)
             shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
+
+
+def test_the_dark_theme_switch_keeps_the_session_and_the_plots_follow(page):
+    page.get_by_label("Bundled case", exact=True).select_option("gnss-demo")
+    wait_text(page, re.compile(r"epochs of tracked GNSS satellites"), timeout=60)
+    open_card(page, "3 · Fit settings")
+    for label, value in {"Population": 30, "Max generations": 15, "Min generations": 0, "Restarts": 1}.items():
+        type_number(page, label, value)
+    run_button(page).click()
+    wait_text(page, re.compile(r"Last run .*Finished"), timeout=180)
+    page.get_by_role("button", name="☾ Dark theme").click()
+    page.wait_for_url(re.compile(r"theme=dark"), timeout=60000)
+    run_button(page).wait_for(timeout=90000)
+    # the session came back: the GNSS case and its run
+    wait_text(page, re.compile(r"Case gnss-demo"), timeout=90)
+    page.get_by_role("tab", name="Runs").click()
+    wait_text(page, re.compile(r"not at the noise floor|finished"), timeout=60)
+    page.get_by_role("tab", name="Data").click()
+    background = page.wait_for_function("""() => {
+        for (const doc of Bokeh.documents) for (const m of doc.all_models)
+            if (m.type === 'Figure' && m.background_fill_color) return m.background_fill_color;
+        return false; }""", timeout=60000).json_value()
+    print(f"dark theme: figure background {background}")
+    assert str(background).lower() not in ("#ffffff", "white", "#fff")
+    shot(page, "walk_04_dark_theme")

@@ -2,7 +2,7 @@
 
 Panel sets a page's theme once, from the URL (``?theme=dark``): switching
 means loading the page again, which would lose the session. The switch
-therefore parks the session's file (case, telemetry and runs: the *Save
+(:class:`ThemeSwitch`) therefore parks the session's file (case, telemetry and runs: the *Save
 session* file) in :data:`PARKED` under a random token, reloads the page
 with ``?theme=...&restore=TOKEN``, and the new page takes it back
 (:func:`take_parked`). A parked session is held until taken, for at most
@@ -12,6 +12,7 @@ with ``?theme=...&restore=TOKEN``, and the new page takes it back
 import secrets
 import threading
 import time
+from urllib.parse import urlencode
 
 import panel as pn
 
@@ -48,7 +49,7 @@ def current_theme():
 
 
 class ThemeSwitch(pn.viewable.Viewer):
-    """A *Dark theme* switch for the page's header.
+    """A button for the page's header that switches to the other theme.
 
     Parameters
     ----------
@@ -60,23 +61,24 @@ class ThemeSwitch(pn.viewable.Viewer):
     def __init__(self, snapshot, **params):
         super().__init__(**params)
         self.snapshot = snapshot
-        self.w_dark = pn.widgets.Switch(value=current_theme() == "dark", label="Dark theme", width=150,
-                                        margin=(14, 10, 0, 10),
-                                        stylesheets=[":host, label { color: white; white-space: nowrap; }"])
-        self.w_dark.param.watch(self._switch, "value")
-        self._layout = self.w_dark
+        dark = current_theme() == "dark"
+        self.w_theme = pn.widgets.Button(label="☀ Light theme" if dark else "☾ Dark theme", width=140,
+                                         margin=(10, 10, 0, 10), color="light",
+                                         description="Reload the page in the other theme; the session is kept")
+        self.w_theme.on_click(lambda e: self.switch("default" if dark else "dark"))
+        # the browser loads the page again when this hidden field gets the new query
+        # (Panel's Location changes the address without loading it)
+        self._goto = pn.widgets.TextInput(value="", visible=False)
+        self._goto.jscallback(value="if (source.value) window.location.search = source.value")
+        self._layout = pn.Row(self.w_theme, self._goto, margin=0)
 
     def __panel__(self):
         return self._layout
 
-    def _switch(self, event):
-        theme = "dark" if event.new else "default"
+    def switch(self, theme):
+        """Park the session and load the page again in ``theme``."""
         query = {"theme": theme}
         data = self.snapshot()
         if data is not None:
             query["restore"] = park(data)
-        loc = pn.state.location
-        if loc is None:
-            return
-        loc.reload = True
-        loc.update_query(**query)
+        self._goto.value = "?" + urlencode(query)
