@@ -9,13 +9,19 @@ module:
   :mod:`~workbench.app.campaign_session` (:class:`CampaignSession`): a
   session's state and its background jobs, no widgets; both jobs are a
   :class:`~workbench.app.jobs.BackgroundJob`;
+* :mod:`~workbench.app.run_history` and :mod:`~workbench.app.session_file`:
+  the session's runs, their comparison, and the session file;
 * :mod:`~workbench.app.settings`: the sidebar's settings as
-  ``param.Parameterized`` objects;
+  ``param.Parameterized`` objects; :mod:`~workbench.app.validation`: their
+  checks, every field at once; :mod:`~workbench.app.problems`: where the
+  problems are shown;
 * one Panel ``Viewer`` per sidebar card (:mod:`~workbench.app.case_card`,
   :mod:`~workbench.app.settings_cards`) and per tab
   (:mod:`~workbench.app.data_tab`, :mod:`~workbench.app.fit_tab`,
   :mod:`~workbench.app.result_tab`, :mod:`~workbench.app.view3d_tab`,
-  :mod:`~workbench.app.campaign_tab`);
+  :mod:`~workbench.app.campaign_tab`, :mod:`~workbench.app.runs_tab`,
+  :mod:`~workbench.app.help_tab`), the header's :mod:`~workbench.app.theme`
+  switch and :mod:`~workbench.app.accessibility`;
 * :mod:`~workbench.app.page` (:class:`ReconApp`, :func:`build_page`): wires
   them through their public methods;
 * :mod:`~workbench.app.serving`: what a served app keeps across sessions.
