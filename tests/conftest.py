@@ -9,7 +9,7 @@ and CI run) runs them all. The fixture below is a real app server
 import os
 
 import pytest
-from helpers import served_app
+from helpers import CHROMIUM, CHROMIUM_ARGS, served_app
 
 #: Markers of the tests that only the full suite runs.
 FULL_ONLY = ("browser", "notebook", "slow")
@@ -43,3 +43,29 @@ def panel_server(tmp_path_factory):
     env = dict(os.environ, WORKBENCH_MAX_UPLOAD_MB="1", BOKEH_LOG_LEVEL="info")
     with served_app(log, env) as server:
         yield server
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Debian chromium driven by playwright (one per test module)."""
+    if not CHROMIUM.exists():
+        pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")
+    from playwright.sync_api import sync_playwright
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="session")
+def telemetry_bytes(tmp_path_factory):
+    """Synthetic telemetry of the sample case over 25 minutes (``workbench simulate``, seed 3)."""
+    from workbench.io.case import load_case
+    from workbench.io.samples import sample_case
+    from workbench.io.telemetry import write_telemetry_csv
+    from workbench.simulation import simulate
+    case = load_case(sample_case("aist-like")).replace(duration_s=1500.0)
+    sim = simulate(case, seed=3, noise_sigma=0.01)
+    path = tmp_path_factory.mktemp("tel") / "short.csv"
+    write_telemetry_csv(path, sim.t_s, sim.currents, sim.columns, sim.epoch)
+    return path.read_bytes()

@@ -140,3 +140,9 @@ def assert_same_numbers(made, kept, where="truth.json"):
         assert made == pytest.approx(kept, rel=REPRODUCE_RTOL, abs=REPRODUCE_RTOL), where
     else:
         assert made == kept, where
+
+
+#: Debian's chromium (never a downloaded browser) and its headless flags.
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]

@@ -22,31 +22,18 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import CHROMIUM, CHROMIUM_ARGS  # noqa: F401 - other test modules take them from here
 
 pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "test-artifacts"
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 PARAMETER_NAMES = ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu", "p", "k_a")
 #: A fit that lasts a few seconds on the full sample arc (typed into the widgets).
 FAST = {"Population": 40, "Max generations": 300, "Min generations": 0, "Tolerance, A²": 0,
         "Restarts": 1, "Seed": 3}
 #: The status line of a running fit.
 RUNNING = re.compile(r"Run 1 · generation \d+")
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")
-    from playwright.sync_api import sync_playwright
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

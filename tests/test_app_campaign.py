@@ -266,16 +266,6 @@ def _shot_histograms(pg, name):
     time.sleep(0.5)
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from test_app_browser import CHROMIUM, CHROMIUM_ARGS
-    if not CHROMIUM.exists():
-        pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")
-    from playwright.sync_api import sync_playwright
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.mark.browser

@@ -52,16 +52,6 @@ FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patie
 SHORT_ARC = {"duration_s": 1200.0, "step_s": 20.0}
 
 
-@pytest.fixture(scope="module")
-def telemetry_bytes(tmp_path_factory):
-    """Synthetic telemetry of the sample case over 25 minutes (workbench simulate)."""
-    from workbench.io.telemetry import write_telemetry_csv
-    from workbench.simulation import simulate
-    case = load_case(CASE).replace(duration_s=1500.0)
-    sim = simulate(case, seed=3, noise_sigma=0.01)
-    path = tmp_path_factory.mktemp("tel") / "short.csv"
-    write_telemetry_csv(path, sim.t_s, sim.currents, sim.columns, sim.epoch)
-    return path.read_bytes()
 
 
 def _set_fast(app, **de):
@@ -342,22 +332,10 @@ def test_a_free_tumbler_run_keeps_its_numbers_and_says_its_plots_need_a_re_run()
 # --------------------------------------------------------------------------
 # in the browser (the helpers of tests/test_app_browser.py, in short)
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 #: A fit of a few seconds on the sample's arc (typed into the widgets).
 FAST = {"Population": 20, "Max generations": 15, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.fail("Debian's chromium is missing: scripts/test.sh installs it with apt-get")
-    from playwright.sync_api import sync_playwright
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def open_app(pg, url):

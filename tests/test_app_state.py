@@ -41,16 +41,6 @@ FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patie
 SHORT_ARC = {"duration_s": 1200.0, "step_s": 20.0}
 
 
-@pytest.fixture(scope="module")
-def telemetry_bytes(tmp_path_factory):
-    """Synthetic telemetry of the sample case over 25 minutes (workbench simulate)."""
-    from workbench.io.telemetry import write_telemetry_csv
-    from workbench.simulation import simulate
-    case = load_case(CASE).replace(duration_s=1500.0)
-    sim = simulate(case, seed=3, noise_sigma=0.01)
-    path = tmp_path_factory.mktemp("tel") / "short.csv"
-    write_telemetry_csv(path, sim.t_s, sim.currents, sim.columns, sim.epoch)
-    return path.read_bytes()
 
 
 @pytest.fixture()

@@ -24,8 +24,7 @@ import re
 import time
 
 import pytest
-from test_app_browser import (  # noqa: F401 - browser is a fixture
-    browser,
+from test_app_browser import (
     fast_settings,
     open_app,
     open_card,
@@ -41,7 +40,7 @@ TABS = ("Data", "Fit (live)", "Result", "3-D view", "Campaign", "Runs", "Help")
 
 
 @pytest.fixture()
-def page(browser, panel_server):  # noqa: F811 - the fixture above
+def page(browser, panel_server):
     ctx = browser.new_context(viewport={"width": 1280, "height": 800})
     pg = ctx.new_page()
     open_app(pg, panel_server["url"])

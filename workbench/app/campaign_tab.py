@@ -2,11 +2,11 @@
 
 import io
 import os
-import traceback
 
 import panel as pn
 
 from workbench.app.campaign_session import MAX_RUNS, CampaignSession
+from workbench.app.problems import guarded
 from workbench.app.serving import app_logger
 from workbench.campaign import SOLAR_VARIANTS, comparison, study_for, summarise
 from workbench.core.errors import InputError
@@ -120,15 +120,7 @@ class CampaignTab(pn.viewable.Viewer):
 
     def _act(self, fn):
         """Run a UI action; its error goes to the tab's message line. True when it succeeded."""
-        try:
-            fn()
-            return True
-        except InputError as e:
-            self.say(str(e))
-        except Exception as e:  # noqa: BLE001 - keep the session alive
-            log.error("campaign tab action failed:\n%s", traceback.format_exc())
-            self.say(f"internal error: {type(e).__name__}: {e}")
-        return False
+        return guarded(fn, self.say, "campaign tab action")
 
     def say(self, text, kind="danger"):
         """Show one line under the tab's controls ("" hides it)."""

@@ -26,7 +26,7 @@ from workbench.app.data_tab import DataTab
 from workbench.app.fit_session import FitSession
 from workbench.app.fit_tab import LiveFitTab
 from workbench.app.help_tab import HelpTab
-from workbench.app.problems import ProblemsBox
+from workbench.app.problems import ProblemsBox, guarded
 from workbench.app.result_tab import ResultTab
 from workbench.app.runs_tab import RunsTab
 from workbench.app.serving import (
@@ -184,15 +184,7 @@ class ReconApp(pn.viewable.Viewer):
 
     def guard(self, fn):
         """Run a UI action; show an input error instead of raising. True when it succeeded."""
-        try:
-            fn()
-            return True
-        except InputError as e:
-            self.show_error(str(e))
-        except Exception as e:  # noqa: BLE001 - keep the session alive
-            log.error("action failed:\n%s", traceback.format_exc())
-            self.show_error(f"internal error: {type(e).__name__}: {e}")
-        return False
+        return guarded(fn, self.show_error)
 
     def show_error(self, text):
         self.problems.show_error(text)

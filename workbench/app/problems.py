@@ -7,8 +7,32 @@ that succeeds or with *dismiss*). Nothing is repeated elsewhere.
 """
 
 import html
+import traceback
 
 import panel as pn
+
+from workbench.app.serving import app_logger
+from workbench.core.errors import InputError
+
+log = app_logger()
+
+
+def guarded(fn, show, what="action"):
+    """Run the UI action ``fn``; a problem goes to ``show(text)`` instead of raising.
+
+    An :class:`~workbench.core.errors.InputError` is shown as it is; anything
+    else is logged with its traceback and shown as an internal error, so the
+    session stays alive. Returns True when ``fn`` succeeded.
+    """
+    try:
+        fn()
+        return True
+    except InputError as e:
+        show(str(e))
+    except Exception as e:  # noqa: BLE001 - keep the session alive
+        log.error("%s failed:\n%s", what, traceback.format_exc())
+        show(f"internal error: {type(e).__name__}: {e}")
+    return False
 
 
 class ProblemsBox(pn.viewable.Viewer):
