@@ -52,8 +52,6 @@ FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patie
 SHORT_ARC = {"duration_s": 1200.0, "step_s": 20.0}
 
 
-
-
 def _set_fast(app, **de):
     widgets = {"population": app.w_population, "max_generations": app.w_max_gen,
                "min_generations": app.w_min_gen, "patience": app.w_patience, "restarts": app.w_restarts,
@@ -334,8 +332,6 @@ def test_a_free_tumbler_run_keeps_its_numbers_and_says_its_plots_need_a_re_run()
 
 #: A fit of a few seconds on the sample's arc (typed into the widgets).
 FAST = {"Population": 20, "Max generations": 15, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
-
-
 
 
 def open_app(pg, url):

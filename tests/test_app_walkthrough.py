@@ -17,7 +17,8 @@ generous deadline (never a timing):
   the run) comes back, the plots drawn on the dark background.
 
 Screenshots of every tab at 1280 x 800 and 1920 x 1080 go to
-``test-artifacts/`` (looked at, not compared).
+``test-artifacts/`` (looked at, not compared); at both sizes no tab is
+wider than the window.
 """
 
 import re
@@ -177,8 +178,11 @@ def test_screenshots_of_every_tab_at_1280_and_1920(page):
         page.set_viewport_size({"width": width, "height": height})
         for i, name in enumerate(TABS):
             page.get_by_role("tab", name=name).click()
-            time.sleep(1.5)       # let the layout settle for the picture (nothing is asserted on it)
+            time.sleep(1.5)       # let the layout settle for the picture
             shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
+            # the page fits the window's width: no horizontal scrolling in any tab
+            overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
+            assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
 
 
 def test_the_dark_theme_switch_keeps_the_session_and_the_plots_follow(page):

@@ -7,12 +7,9 @@ import panel as pn
 
 from workbench.app.campaign_session import MAX_RUNS, CampaignSession
 from workbench.app.problems import guarded
-from workbench.app.serving import app_logger
 from workbench.campaign import SOLAR_VARIANTS, comparison, study_for, summarise
 from workbench.core.errors import InputError
 from workbench.viz.figures import PANEL_COLORS, campaign_histogram_figures, campaign_table_html
-
-log = app_logger()
 
 #: What a campaign run does, per method (the Campaign tab's first line).
 CAMPAIGN_INTRO = {
@@ -128,9 +125,12 @@ class CampaignTab(pn.viewable.Viewer):
 
     # ---------------------------------------------------------------- the case
 
-    def show_case(self, case):
-        """Offer the variants of the loaded case's study (method S or G); no study: Run is off, says why."""
-        if case is None or self.session.running:
+    def show_case(self, case, over=False):
+        """Offer the variants of the loaded case's study (method S or G); no study: Run is off, says why.
+
+        ``over``: the campaign has ended (its thread may not have yet).
+        """
+        if case is None or (self.session.running and not over):
             return
         try:
             study = study_for(case)
@@ -204,7 +204,7 @@ class CampaignTab(pn.viewable.Viewer):
         if st.over:
             self.w_stop.disabled = True
             self.w_start.disabled = False
-            self.show_case(self.current_case())      # the case may have changed meanwhile
+            self.show_case(self.current_case(), over=True)      # the case may have changed meanwhile
 
     def _show_results(self, results):
         """The numbers and one histogram grid per variant; the download gives these rows."""

@@ -556,7 +556,7 @@ class FitSession(BackgroundJob):
                                  self.telemetry_uploaded)
         return write_session(dump_case(self.case), list(runs), tel, self.case_folder())
 
-    def load_session_file(self, data, filename="session.wbsession.json"):
+    def load_session_file(self, data, filename="session.wbsession.json", uploaded=True):
         """Restore the case, the telemetry and the runs of a session file.
 
         The case and the telemetry go through the loaders of a case TOML and
@@ -564,7 +564,8 @@ class FitSession(BackgroundJob):
         result is rebuilt by evaluating the model at its saved estimate on
         the telemetry it fitted (:func:`workbench.methods.restore.restore_result`);
         a run of a method that cannot be restored keeps its saved numbers.
-        On any error nothing changes.
+        On any error nothing changes. ``uploaded=False``: the file is the
+        server's own (a theme switch's), not held to the upload limit.
 
         Returns
         -------
@@ -573,7 +574,8 @@ class FitSession(BackgroundJob):
         self._require_idle()
         if data is None or len(data) == 0:
             raise InputError("the uploaded file is empty", filename)
-        self._check_size(data, filename)
+        if uploaded:
+            self._check_size(data, filename)
         doc = read_session(data, filename)
         base = self._session_base(doc.case_folder, filename)
         trial = FitSession()
@@ -623,9 +625,10 @@ class FitSession(BackgroundJob):
             raise InputError(f"invalid TOML: {e}", source) from None
         return case_from_dict(doc, source=source, base_dir=base, allowed_dirs=ALLOWED_DIRS)
 
-    def show_run(self, result, run_case):
+    def show_run(self, result, run_case, started_utc=None):
         """Make a kept run's result the session's (the Result tab's downloads are of it)."""
         self._require_idle()
         self.result = result
         self.run_case = run_case
+        self.started_utc = started_utc
         self.status = "cancelled" if result.cancelled else "done"

@@ -12,6 +12,20 @@ from workbench.viz.figures import convergence_figure, live_fit_data, live_fit_fi
 UNIT_TEXT = {"A^2": "A²"}
 
 
+def set_progress(bar, value, maximum):
+    """Set a progress bar's value (-1: no count) and maximum.
+
+    ``Progress.value`` is checked against the maximum it has when it is set,
+    so a larger maximum goes first and a smaller one last.
+    """
+    if maximum >= bar.max:
+        bar.max = maximum
+        bar.value = value
+    else:
+        bar.value = min(value, maximum)
+        bar.max = maximum
+
+
 def time_left_s(generation, total_generations, elapsed_s):
     """The longest the DE can still take, s: the generations left at the pace so far.
 
@@ -70,11 +84,11 @@ class LiveFitTab(pn.viewable.Viewer):
         self._live_source = None
         self.live_problem = None
 
-    def started(self, per_stage, method, max_generations, restarts):
+    def started(self, per_stage, method, max_generations, runs):
         """The run is on; ``per_stage``: one convergence point per continuation stage.
 
         ``method`` (the registry's entry) gives the unit of J; the bar counts
-        generations (or stages) of ``restarts`` runs of ``max_generations``.
+        generations of ``runs`` DE runs of ``max_generations``.
         """
         self.J_unit = method.J_unit
         unit = UNIT_TEXT.get(self.J_unit, self.J_unit)
@@ -82,8 +96,9 @@ class LiveFitTab(pn.viewable.Viewer):
                                     else "convergence: best J per generation")
         self.conv_fig.xaxis.axis_label = "stage" if per_stage else "generation"
         self.conv_fig.yaxis.axis_label = f"J, {unit}" if unit else "J"
-        self._limit = (max(int(max_generations), 1), max(int(restarts), 1))
-        self.bar.param.update(value=-1, max=100, visible=True, bar_color="primary")
+        self._limit = max(int(max_generations), 1) * max(int(runs), 1)
+        set_progress(self.bar, -1, self._limit)
+        self.bar.param.update(visible=True, bar_color="primary")
         self.progress.object = (f"**Preparing the data** for method {method.letter} ({html.escape(method.label)}) "
                                 "... the first generation follows.")
 
@@ -122,11 +137,10 @@ class LiveFitTab(pn.viewable.Viewer):
                 step, stage = f"stage **{p.generation}**", f"arc continuation, {stage}"
                 self.bar.value = -1
             elif p.stage == "de":
-                limit, restarts = self._limit
-                t_left = time_left_s(p.generation, limit * restarts, p.elapsed_s)
+                t_left = time_left_s(p.generation, self._limit, p.elapsed_s)
                 if t_left is not None:
                     left = f" · at most **{t_left:.0f} s** left"
-                self.bar.param.update(max=limit * restarts, value=min(p.generation, limit * restarts))
+                set_progress(self.bar, min(p.generation, self._limit), self._limit)
             else:
                 self.bar.value = -1       # polishing: no count to show
             self.progress.object = (
@@ -144,7 +158,8 @@ class LiveFitTab(pn.viewable.Viewer):
 
     def finished(self, r, stop_latency_s):
         """The run's end in the status line (the result itself goes to the Result tab)."""
-        self.bar.param.update(value=self.bar.max, bar_color="warning" if r.cancelled else "success")
+        set_progress(self.bar, self.bar.max, self.bar.max)
+        self.bar.bar_color = "warning" if r.cancelled else "success"
         stop = ""
         if r.cancelled and stop_latency_s is not None:
             stop = f" (ended {stop_latency_s:.2f} s after Stop)"

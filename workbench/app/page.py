@@ -24,7 +24,7 @@ from workbench.app.case_card import CaseCard
 from workbench.app.config import DATA, DEFAULT_CASE, FLUSH_INTERVAL_S, TUMBLER_DE_KEYS, bundled_cases
 from workbench.app.data_tab import DataTab
 from workbench.app.fit_session import FitSession
-from workbench.app.fit_tab import LiveFitTab
+from workbench.app.fit_tab import LiveFitTab, set_progress
 from workbench.app.help_tab import HelpTab
 from workbench.app.problems import ProblemsBox, guarded
 from workbench.app.result_tab import ResultTab
@@ -44,6 +44,7 @@ from workbench.app.validation import check_settings
 from workbench.app.view3d_tab import View3DTab
 from workbench.core.errors import InputError
 from workbench.core.parameters import PARAMETERS, TUMBLER_PARAMETERS
+from workbench.io.case import dump_case
 
 log = app_logger()      # WORKBENCH_LOG_LEVEL=info: session counts and memory on stderr
 
@@ -137,7 +138,7 @@ class ReconApp(pn.viewable.Viewer):
         self.w_run.on_click(lambda e: self.guard(self._on_run))
         self.w_stop.on_click(lambda e: self._on_stop())
         self.a11y = Accessibility()
-        self.theme_switch = ThemeSwitch(self.session_snapshot)
+        self.theme_switch = ThemeSwitch(self.session_snapshot, self.show_error)
         self._inputs = [w for card in (self.de_card, self.model_card, self.case_card, self.params_card,
                                        self.panels_card) for w in card.inputs()]
 
@@ -161,7 +162,10 @@ class ReconApp(pn.viewable.Viewer):
 
     def session_snapshot(self):
         """The session file of this page (carried over a theme switch), or None."""
-        if self.session.case is None or self.session.running:
+        if self.session.running or self.campaign.session.running:
+            # the reload would end the job
+            raise InputError("a fit or a campaign is running: stop it before switching the theme", "theme")
+        if self.session.case is None:
             return None
         return self.session.session_file(self.runs_tab.history)
 
@@ -170,7 +174,7 @@ class ReconApp(pn.viewable.Viewer):
         token = pn.state.session_args.get("restore", [b""])[0].decode("utf-8", "replace")
         data = take_parked(token) if token else None
         if data is not None:
-            self._on_load(lambda: self.runs_tab.load(data, "the session before the theme switch"))
+            self._on_load(lambda: self.runs_tab.load(data, "the session before the theme switch", uploaded=False))
 
     def __panel__(self):
         return pn.Row(pn.Column(self.sidebar, width=430), self.main)
@@ -320,7 +324,8 @@ class ReconApp(pn.viewable.Viewer):
                 word = "Stopped" if s.status == "cancelled" else "Finished"
                 stale = " The settings changed since: run again for a result of them." \
                     if s.case is not s.run_case else ""
-                text += (f" Last run (started {s.started_utc:%H:%M:%S} UTC): **{word}** in {r.wall_s:.1f} s, "
+                when = f" (started {s.started_utc:%H:%M:%S} UTC)" if s.started_utc else ""
+                text += (f" Last run{when}: **{word}** in {r.wall_s:.1f} s, "
                          f"see the **Result** tab.{stale}")
             elif s.status == "error":
                 text += " The last run failed (the message is above)."
@@ -343,10 +348,15 @@ class ReconApp(pn.viewable.Viewer):
             self.fit_tab.begin(self.loop)
             self.session.start(notify=self._notify)
         finally:
-            self._update_run()     # the browser disabled Run at the click: enable it again unless running
+            # the browser disabled Run and showed the bar at the click: undo both unless running
+            self._update_run()
+            if not self.session.running:
+                self.run_bar.param.trigger("visible")
         s = self.session
         de = s.de_settings(s.run_case)
-        self.fit_tab.started(s.per_stage_progress, s.method(s.run_case), de["max_generations"], de["restarts"])
+        # the published strategy is one DE run; the robust one, restarts of it
+        runs = 1 if de.get("strategy") == "published" else de["restarts"]
+        self.fit_tab.started(s.per_stage_progress, s.method(s.run_case), de["max_generations"], runs)
         self._set_running(True)
         self.set_status()
         self._show_tab(1)
@@ -365,7 +375,8 @@ class ReconApp(pn.viewable.Viewer):
     def _set_running(self, running):
         """Run/Stop buttons; the inputs are locked while a fit runs."""
         self._running = running
-        self.run_bar.param.update(visible=running, value=-1)
+        self.run_bar.value = -1
+        self.run_bar.visible = running
         self.w_stop.disabled = not running
         for w in self._inputs:
             w.disabled = running
@@ -402,7 +413,8 @@ class ReconApp(pn.viewable.Viewer):
         s = self.session
         self.fit_tab.show_progress(snap, s.per_stage_progress, s.free_names(s.run_case))
         bar = self.fit_tab.bar
-        self.run_bar.param.update(value=bar.value, max=bar.max, bar_color=bar.bar_color)
+        set_progress(self.run_bar, bar.value, bar.max)
+        self.run_bar.bar_color = bar.bar_color
         if snap.model is not None and snap.progress is not None:
             try:
                 self._live_view3d(snap.progress.best)
@@ -423,16 +435,22 @@ class ReconApp(pn.viewable.Viewer):
         else:
             r = snap.result
             self.fit_tab.finished(r, self.session.stop_latency_s)
-            # the (large) result goes out in a later message, so this text shows at once
-            self.loop.schedule(lambda: self.guard(lambda: self._show_result_tab(r)))
+            # the (large) result goes out in a later message, so this text shows at once;
+            # not if the inputs changed meanwhile (the run is in the history)
+            self.loop.schedule(lambda: self.session.result is r and self.guard(lambda: self._show_result_tab(r)))
         self.set_status()
         self.guard(lambda: self.runs_tab.add_run(self.session))
 
     def _show_result_tab(self, r, started_utc=None):
         """Result ``r`` in the Result tab and the 3-D view; ``started_utc``: its run's start
-        (default: the session's last run)."""
+        (default: the session's last run). A result of other settings than those shown is
+        marked so."""
+        s = self.session
         self.result_tab.show(r, with_time=lambda figs: self._time_figures(figs, r),
-                             started_utc=started_utc or self.session.started_utc)
+                             started_utc=started_utc or s.started_utc)
+        if s.run_case is not s.case and dump_case(s.run_case) != dump_case(s.case):
+            self.result_tab.mark_stale(f"it is a run of {s.run_case.name} with other settings than those shown")
+        self.set_status()
         self._show_tab(2)
 
     def _time_figures(self, figs, r):

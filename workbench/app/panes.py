@@ -3,6 +3,7 @@
 import html
 
 import panel as pn
+from bokeh.models.annotations import Legend
 
 from workbench.io.case import PARAMETERS
 
@@ -30,7 +31,6 @@ def sky_grid(figs, ncols=2):
 
 def hide_legends(figs):
     """Take the legends off figures whose key is given as text (so they take no room either)."""
-    from bokeh.models.annotations import Legend
     for f in figs:
         for side in ("center", "above", "below", "left", "right"):
             setattr(f, side, [m for m in getattr(f, side) if not isinstance(m, Legend)])

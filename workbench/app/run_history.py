@@ -15,6 +15,8 @@ from datetime import datetime
 import numpy as np
 import pandas as pd
 
+from workbench.core.frames import wrap_angle
+from workbench.core.parameters import PERIODIC
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS
 from workbench.methods import method_of_result
 
@@ -266,6 +268,8 @@ def compare_parameters(a, b):
         f = PARAMETERS[n].to_si
         (va, sa, fa), (vb, sb, fb) = pa.get(n, nan), pb.get(n, nan)
         d = vb - va
+        if n in PERIODIC and math.isfinite(d):
+            d = float(wrap_angle(d))        # psi 359 deg against 1 deg is 2 deg apart
         comb = math.hypot(0.0 if fa else sa, 0.0 if fb else sb)
         z = d / comb if comb > 0 else math.nan
         rows.append({"parameter": n, "unit": PARAMETERS[n].unit, "A": va / f, "sigma A": sa / f,

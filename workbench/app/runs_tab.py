@@ -222,7 +222,7 @@ class RunsTab(pn.viewable.Viewer):
         if not run.has_plots:
             raise InputError(f"run #{run.number} has no plots to show (it {run.plots_note()}): run it again",
                              "Runs tab")
-        self.session.show_run(run.result, run.case)
+        self.session.show_run(run.result, run.case, run.started_utc)
         if self.on_show is not None:
             self.on_show(run.result, run.started_utc)
 
@@ -234,7 +234,8 @@ class RunsTab(pn.viewable.Viewer):
         name = self.w_load.filename or FILENAME
         self.on_load(lambda: self.load(event.new, name))
 
-    def load(self, data, filename=FILENAME):
-        """Load a session file: the session's case and telemetry, and its runs here."""
-        runs = self.session.load_session_file(data, filename)
+    def load(self, data, filename=FILENAME, uploaded=True):
+        """Load a session file: the session's case and telemetry, and its runs here
+        (``uploaded=False``: the server's own file, see ``FitSession.load_session_file``)."""
+        runs = self.session.load_session_file(data, filename, uploaded=uploaded)
         self.set_runs(runs)

@@ -168,8 +168,9 @@ def read_session(data, source=FILENAME):
         where = f"files[{i}]"
         name = rd.get(f, "name", where, (str,))
         h = rd.get(f, "sha256", where, (str,))
+        text = rd.get(f, "base64", where, (str,))
         try:
-            content = base64.b64decode(rd.get(f, "base64", where, (str,)), validate=True)
+            content = base64.b64decode(text, validate=True)
         except (binascii.Error, ValueError):
             rd.fail(f"{where}.base64", "not base64 text")
         if _sha(content) != h:

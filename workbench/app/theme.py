@@ -6,7 +6,8 @@ means loading the page again, which would lose the session. The switch
 session* file) in :data:`PARKED` under a random token, reloads the page
 with ``?theme=...&restore=TOKEN``, and the new page takes it back
 (:func:`take_parked`). A parked session is held until taken, for at most
-:data:`PARK_S` seconds: the server keeps no closed session for longer.
+:data:`PARK_S` seconds (and :data:`MAX_PARKED` at once): the server keeps no
+closed session for longer.
 """
 
 import secrets
@@ -16,8 +17,11 @@ from urllib.parse import urlencode
 
 import panel as pn
 
-#: How long a parked session waits for its page (s).
+from workbench.core.errors import InputError
+
+#: How long a parked session waits for its page (s), and how many may wait at once.
 PARK_S = 120.0
+MAX_PARKED = 16
 _lock = threading.Lock()
 #: token -> (time parked, session file): the sessions between a theme switch and their new page.
 PARKED: dict[str, tuple[float, bytes | str]] = {}
@@ -30,6 +34,8 @@ def park(data):
     with _lock:
         for k in [k for k, (t, _) in PARKED.items() if now - t > PARK_S]:
             del PARKED[k]
+        while len(PARKED) >= MAX_PARKED:
+            del PARKED[next(iter(PARKED))]        # the oldest
         PARKED[token] = (now, data)
     return token
 
@@ -55,12 +61,16 @@ class ThemeSwitch(pn.viewable.Viewer):
     ----------
     snapshot : callable
         ``snapshot()`` -> the session file to carry over the reload (or None
-        when there is nothing to keep).
+        when there is nothing to keep); an InputError (a job is running)
+        stops the switch.
+    show_error : callable
+        Shows that error (the page's).
     """
 
-    def __init__(self, snapshot, **params):
+    def __init__(self, snapshot, show_error, **params):
         super().__init__(**params)
         self.snapshot = snapshot
+        self.show_error = show_error
         dark = current_theme() == "dark"
         self.w_theme = pn.widgets.Button(label="☀ Light theme" if dark else "☾ Dark theme", width=140,
                                          margin=(10, 10, 0, 10), color="light",
@@ -78,7 +88,11 @@ class ThemeSwitch(pn.viewable.Viewer):
     def switch(self, theme):
         """Park the session and load the page again in ``theme``."""
         query = {"theme": theme}
-        data = self.snapshot()
+        try:
+            data = self.snapshot()
+        except InputError as e:
+            self.show_error(str(e))
+            return
         if data is not None:
             query["restore"] = park(data)
         self._goto.value = "?" + urlencode(query)

@@ -86,7 +86,7 @@ def check_number(key, label, value):
     below = v < lo or (v == lo and not lo_in)
     above = hi is not None and (v > hi or (v == hi and not hi_in))
     if below or above:
-        return FieldProblem(key, label, f"must be {_range_text(lo, lo_in, hi, hi_in)}, got {value:g}")
+        return FieldProblem(key, label, f"must be {_range_text(lo, lo_in, hi, hi_in)}, got {v:g}")
     return None
 
 

@@ -36,7 +36,7 @@ from bokeh.plotting import figure
 from workbench import campaign
 from workbench.core.errors import InputError
 from workbench.core.forward import attitude_at
-from workbench.core.frames import attitude_matrix, euler_from_quaternion
+from workbench.core.frames import attitude_matrix, euler_from_quaternion, wrap_angle
 from workbench.io.atomic import write_text_atomic
 from workbench.io.case import PARAMETERS, TUMBLER_PARAMETERS
 from workbench.methods.registry import GNSS, TUMBLER, method_of_result
@@ -190,8 +190,7 @@ def attitude_figures(t, q, omega_B, width=860, height=240, stretch=True):
 
 def wrap_deg(d):
     """An angle difference in deg wrapped to (-180, 180] (docs/design.md, per-angle errors)."""
-    w = -((-float(d) + 180.0) % 360.0 - 180.0)
-    return 180.0 if w == -180.0 else w
+    return math.degrees(float(wrap_angle(math.radians(float(d))))) + 0.0      # + 0.0: no "-0.000"
 
 
 @dataclass(frozen=True)
@@ -786,7 +785,7 @@ def campaign_histogram_figures(df, bins=20, width=300, height=230, color=PANEL_C
     """Bokeh histograms (probability per bin, M and sigma in the title) of one variant.
 
     ``stretch``: each figure fills the width it is given (``width`` its
-    least), for a grid that wraps with the window. Four ticks a side keep the
+    least), for a grid that wraps with the window. Three ticks on the x axis keep the
     tick labels apart at any width; the quantity and its M and sigma are two
     title lines, so nothing is drawn over the data.
     """
