@@ -27,6 +27,7 @@ import panel as pn
 import pytest
 from bokeh.models import Div, HoverTool, Legend, Plot
 
+from workbench.app import ReconApp
 from workbench.app.help_tab import HelpTab, glossary_html
 from workbench.app.result_tab import ResultTab
 from workbench.core.parameters import PARAMETERS, TUMBLER_PARAMETERS
@@ -341,11 +342,11 @@ def test_the_help_glossary_names_every_parameter_with_unit_meaning_box_and_limit
         assert word in text, word
 
 
-def test_the_page_has_a_help_tab_after_campaign():
-    from workbench.app import ReconApp
+def test_the_page_has_a_help_tab_last():
     app = ReconApp()
     names = list(app.tabs._names)
-    assert names[names.index("Campaign") + 1] == "Help"
+    assert names[-1] == "Help" and names.index("Campaign") < names.index("Help")
+    assert app.tabs[-1] is app.help_tab
 
 
 # --------------------------------------------------------------------------
