@@ -346,7 +346,7 @@ def test_the_page_has_a_help_tab_last():
     app = ReconApp()
     names = list(app.tabs._names)
     assert names[-1] == "Help" and names.index("Campaign") < names.index("Help")
-    assert app.tabs[-1] is app.help_tab
+    assert app.tabs[-1] is app.help_tab.__panel__()
 
 
 # --------------------------------------------------------------------------
