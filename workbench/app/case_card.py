@@ -2,6 +2,7 @@
 load a case TOML (file or pasted) or a pasted TLE."""
 
 import html
+from pathlib import Path
 
 import panel as pn
 
@@ -48,8 +49,9 @@ class CaseCard(pn.viewable.Viewer):
         self.w_tle_text = pn.widgets.TextAreaInput(label="Orbit TLE (two lines, replaces the case's orbit)",
                                                    height=80, sizing_mode="stretch_width")
         self.w_tle_apply = pn.widgets.Button(label="Use this TLE", width=150)
-        self.w_case.param.watch(lambda e: self.on_load(lambda: session.load_bundled(e.new, self.data_dir)),
-                                "value")
+        self._showing = False       # the picker set to show the session's case: no load
+        self.w_case.param.watch(lambda e: self._showing or self.on_load(
+            lambda: session.load_bundled(e.new, self.data_dir)), "value")
         self.w_telemetry.param.watch(self._on_telemetry_upload, "value")
         self.w_toml_file.param.watch(self._on_toml_upload, "value")
         self.w_method.param.watch(self._on_method, "value")
@@ -77,8 +79,17 @@ class CaseCard(pn.viewable.Viewer):
                 self.w_method]
 
     def show(self, session):
-        """The session's method."""
+        """The session's method, and its bundled case in the picker (a case loaded another
+        way, e.g. from a session file, may be one)."""
         self.w_method.value = session.case.method
+        name = Path(session.case.base_dir).name
+        if name in self.w_case.options and self.w_case.value != name and \
+                Path(session.case.base_dir).resolve() == (Path(self.data_dir) / name).resolve():
+            self._showing = True
+            try:
+                self.w_case.value = name
+            finally:
+                self._showing = False
 
     def show_telemetry(self, session):
         """The session's telemetry in one line."""
