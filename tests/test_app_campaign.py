@@ -288,7 +288,8 @@ def test_stop_at_once_keeps_the_earlier_rows_on_the_page(browser, panel_server):
         rights, inside = _figures_within_width(pg, 1280)
         assert len(rights) == 8 and inside, rights
         _shot_histograms(pg, "histograms_1280")
-        # a second campaign, stopped at once
+        # a second campaign that cannot end by itself before Stop (400 runs), stopped at once
+        type_number(pg, "runs", 400)
         pg.get_by_role("button", name="Run campaign").click()
         pg.get_by_role("button", name="Stop", exact=True).click()
         pg.get_by_text(re.compile(r"Stopped")).first.wait_for(timeout=DEADLINE_S * 1000)

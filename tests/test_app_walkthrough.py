@@ -18,7 +18,7 @@ generous deadline (never a timing):
 
 Screenshots of every tab at 1280 x 800 and 1920 x 1080 go to
 ``test-artifacts/`` (looked at, not compared); at both sizes no tab is
-wider than the window.
+wider than the window, and each is as tall as its own content.
 """
 
 import re
@@ -174,8 +174,15 @@ def test_screenshots_of_every_tab_at_1280_and_1920(page):
     run_button(page).click()
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
     wait_text(page, re.compile(r"Last run .*Finished"), timeout=60)
+    main_height = """() => {
+        function* walk(r) {
+            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
+        for (const e of walk(document))
+            if (e.classList.contains('scrollable') && e.getBoundingClientRect().width > 600) return e.scrollHeight;
+        return -1; }"""
     for width, height in ((1280, 800), (1920, 1080)):
         page.set_viewport_size({"width": width, "height": height})
+        heights = {}
         for i, name in enumerate(TABS):
             page.get_by_role("tab", name=name).click()
             time.sleep(1.5)       # let the layout settle for the picture
@@ -183,6 +190,10 @@ def test_screenshots_of_every_tab_at_1280_and_1920(page):
             # the page fits the window's width: no horizontal scrolling in any tab
             overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
             assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
+            heights[name] = page.evaluate(main_height)
+        print(f"main area's height per tab at {width} px: {heights}")
+        # each tab is as tall as its own content, not as the tallest tab (the Result tab)
+        assert heights["3-D view"] < heights["Result"] and heights["Help"] < heights["Result"], heights
 
 
 def test_the_dark_theme_switch_keeps_the_session_and_the_plots_follow(page):
