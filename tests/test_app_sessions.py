@@ -177,7 +177,7 @@ def test_save_then_load_gives_the_same_case_telemetry_and_results(two_runs, tele
     shown = []
     app = ReconApp(case_name="gnss-demo")      # another case: all of it must be replaced
     page_show = app.runs_tab.on_show
-    app.runs_tab.on_show = lambda r: (shown.append(r), page_show(r))
+    app.runs_tab.on_show = lambda r, started: (shown.append(r), page_show(r, started))
     app.runs_tab.w_load.filename = "mine.wbsession.json"
     app.runs_tab.w_load.value = text.encode()
     assert not app.alert.visible, app.alert.object

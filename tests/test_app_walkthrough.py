@@ -50,6 +50,38 @@ def page(browser, panel_server):
     assert panel_server["proc"].poll() is None, "the server died"
 
 
+def every_tab_at_1280_and_1920(page):
+    """Screenshots of every tab at both sizes; each fits the window's width and is as tall
+    as its own content."""
+    main_height = """() => {
+        function* walk(r) {
+            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
+        // the main area: of the wide elements that scroll themselves, the tallest content
+        let h = -1;
+        for (const e of walk(document)) {
+            const y = getComputedStyle(e).overflowY;
+            if ((y === 'auto' || y === 'scroll') && e.getBoundingClientRect().width > 600)
+                h = Math.max(h, e.scrollHeight);
+        }
+        return h; }"""
+    for width, height in ((1280, 800), (1920, 1080)):
+        page.set_viewport_size({"width": width, "height": height})
+        heights = {}
+        for i, name in enumerate(TABS):
+            page.get_by_role("tab", name=name).click()
+            time.sleep(1.5)       # let the layout settle for the picture
+            shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
+            # the page fits the window's width: no horizontal scrolling in any tab
+            overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
+            assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
+            heights[name] = page.evaluate(main_height)
+        print(f"main area's height per tab at {width} px: {heights}")
+        # each tab is as tall as its own content, not as the tallest tab (the Result tab)
+        assert 0 < heights["3-D view"] < heights["Result"] and 0 < heights["Help"] < heights["Result"], heights
+
+    page.set_viewport_size({"width": 1280, "height": 800})
+
+
 def run_button(pg):
     return pg.get_by_role("button", name="▶ Run fit")
 
@@ -126,11 +158,13 @@ def test_three_bad_fields_are_marked_at_once_and_run_says_why_it_is_off(page):
     assert page.locator(".wb-error").count() == 0 and not run_button(page).is_disabled()
 
 
-def test_a_method_g_view_has_no_method_s_control_and_no_old_result(page):
+def test_every_tab_fits_the_window_then_a_method_g_view_has_no_method_s_control_nor_the_old_result(page):
     fast_settings(page, **{"Max generations": 15})
     run_button(page).click()
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
     wait_text(page, re.compile(r"Last run .*Finished"), timeout=60)
+    every_tab_at_1280_and_1920(page)
+    page.get_by_role("tab", name="Data").click()
     page.get_by_label("Bundled case", exact=True).select_option("gnss-demo")
     wait_text(page, re.compile(r"epochs of tracked GNSS satellites"), timeout=60)
     # the solar run is not shown as the GNSS case's
@@ -167,33 +201,6 @@ def test_tabs_are_keyboard_tabs(page):
         return false; }""", timeout=60000)
     labelled = page.get_by_role("button", name=re.compile(r"^(Expand|Collapse) 3 · Fit settings"))
     assert labelled.count() == 1
-
-
-def test_screenshots_of_every_tab_at_1280_and_1920(page):
-    fast_settings(page, **{"Max generations": 15})
-    run_button(page).click()
-    wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
-    wait_text(page, re.compile(r"Last run .*Finished"), timeout=60)
-    main_height = """() => {
-        function* walk(r) {
-            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
-        for (const e of walk(document))
-            if (e.classList.contains('scrollable') && e.getBoundingClientRect().width > 600) return e.scrollHeight;
-        return -1; }"""
-    for width, height in ((1280, 800), (1920, 1080)):
-        page.set_viewport_size({"width": width, "height": height})
-        heights = {}
-        for i, name in enumerate(TABS):
-            page.get_by_role("tab", name=name).click()
-            time.sleep(1.5)       # let the layout settle for the picture
-            shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
-            # the page fits the window's width: no horizontal scrolling in any tab
-            overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
-            assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
-            heights[name] = page.evaluate(main_height)
-        print(f"main area's height per tab at {width} px: {heights}")
-        # each tab is as tall as its own content, not as the tallest tab (the Result tab)
-        assert heights["3-D view"] < heights["Result"] and heights["Help"] < heights["Result"], heights
 
 
 def test_the_dark_theme_switch_keeps_the_session_and_the_plots_follow(page):
