@@ -144,8 +144,9 @@ def test_an_angle_error_across_0_360_deg_is_wrapped_by_hand(results):
     assert rows["psi"].error == pytest.approx(-2.0, abs=1e-9)
     assert rows["phi"].error == pytest.approx(2.0, abs=1e-9)
     # the half-open interval (-180, 180]: half a turn either way is +180
-    assert wrap_deg(180.0) == 180.0 and wrap_deg(-180.0) == 180.0 and wrap_deg(190.0) == -170.0
-    assert wrap_deg(-540.0) == 180.0 and wrap_deg(359.0) == -1.0
+    # by hand, to float precision (the wrap is core.frames.wrap_angle, in radians)
+    for d, w in ((180.0, 180.0), (-180.0, 180.0), (190.0, -170.0), (-540.0, 180.0), (359.0, -1.0), (0.0, 0.0)):
+        assert wrap_deg(d) == pytest.approx(w, abs=1e-9), d
 
 
 def test_each_parameter_row_carries_its_meaning_as_tooltip(results):
