@@ -57,13 +57,6 @@ TUMBLER_NOTE = ("**Free-tumbler model** (`frame = \"inertial-sun\"`): the Sun fi
                 "continuation stage); albedo model *none* switches the albedo term off; the orbit, shadow, "
                 "torques and arc settings are not used.")
 
-#: Panel stacks every tab in one grid cell and hides the inactive ones with
-#: ``visibility: hidden``, so each tab took the tallest one's height: a hidden
-#: tab gets no height (it stays laid out, so its plots draw when it is shown).
-TABS_CSS = """
-:host > [style*="visibility: hidden"] { height: 0 !important; min-height: 0 !important; overflow: hidden !important; }
-"""
-
 #: The widgets of the cards and tabs a test or script reaches through the page, by component.
 WIDGETS = {
     "case_card": ("w_case", "w_telemetry", "w_method", "telemetry_info", "w_toml_file", "w_toml_text",
@@ -157,7 +150,7 @@ class ReconApp(pn.viewable.Viewer):
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
                             ("3-D view", self.view3d), ("Campaign", self.campaign), ("Runs", self.runs_tab),
                             ("Help", self.help_tab), dynamic=False,
-                            sizing_mode="stretch_width", stylesheets=[TABS_CSS])
+                            sizing_mode="stretch_width")
         # scrolls itself, so a tab switch can also scroll back to the top
         self.main = pn.Column(self.tabs, sizing_mode="stretch_both", scroll=True)
 
