@@ -9,7 +9,7 @@ and CI run) runs them all. The fixture below is a real app server
 import os
 
 import pytest
-from helpers import CHROMIUM, CHROMIUM_ARGS, served_app
+from helpers import CHROMIUM, CHROMIUM_ARGS, open_app, served_app
 
 #: Markers of the tests that only the full suite runs.
 FULL_ONLY = ("browser", "notebook", "slow")
@@ -69,3 +69,14 @@ def telemetry_bytes(tmp_path_factory):
     path = tmp_path_factory.mktemp("tel") / "short.csv"
     write_telemetry_csv(path, sim.t_s, sim.currents, sim.columns, sim.epoch)
     return path.read_bytes()
+
+
+@pytest.fixture()
+def page(browser, panel_server):
+    """A 1280 x 800 page of the served app, its Run button up."""
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    pg = ctx.new_page()
+    open_app(pg, panel_server["url"])
+    yield pg
+    ctx.close()
+    assert panel_server["proc"].poll() is None, "the server died"

@@ -146,3 +146,19 @@ def assert_same_numbers(made, kept, where="truth.json"):
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+#: Where the browser tests' screenshots go (git-ignored; CI keeps them as artifacts).
+ARTIFACTS = ROOT / "test-artifacts"
+
+
+def open_app(pg, url):
+    """Open the served app in a playwright page and wait for its Run button."""
+    # a loaded 2-core machine can take long for any step (screenshots, clicks)
+    pg.set_default_timeout(90000)
+    pg.goto(url, timeout=120000)
+    pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=60000)
+
+
+def shot(pg, name):
+    """A screenshot of the page as ``test-artifacts/app_NAME.png``."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    pg.screenshot(path=str(ARTIFACTS / f"app_{name}.png"))

@@ -22,12 +22,11 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import CHROMIUM, CHROMIUM_ARGS  # noqa: F401 - other test modules take them from here
+from helpers import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, open_app, shot  # noqa: F401 - other modules import them from here
 
 pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parent.parent
-ARTIFACTS = ROOT / "test-artifacts"
 PARAMETER_NAMES = ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu", "p", "k_a")
 #: A fit that lasts a few seconds on the full sample arc (typed into the widgets).
 FAST = {"Population": 40, "Max generations": 300, "Min generations": 0, "Tolerance, A²": 0,
@@ -56,26 +55,10 @@ def telemetry_csv(tmp_path_factory):
     return path
 
 
-@pytest.fixture()
-def page(browser, panel_server):
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-    pg = ctx.new_page()
-    open_app(pg, panel_server["url"])
-    yield pg
-    ctx.close()
-    assert panel_server["proc"].poll() is None, "the server died"
 
 
-def open_app(pg, url):
-    # a loaded 2-core machine can take long for any step (screenshots, clicks)
-    pg.set_default_timeout(90000)
-    pg.goto(url, timeout=120000)
-    pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=60000)
 
 
-def shot(pg, name):
-    ARTIFACTS.mkdir(exist_ok=True)
-    pg.screenshot(path=str(ARTIFACTS / f"app_{name}.png"))
 
 
 def upload(pg, path, expect):

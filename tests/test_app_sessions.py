@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import panel as pn
 import pytest
+from helpers import open_app, shot
 
 from workbench.app import FitSession, ReconApp
 from workbench.app.run_history import (
@@ -44,7 +45,7 @@ from workbench.io.case import dump_case, load_case
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE = ROOT / "data" / "aist-like" / "case.toml"
-ARTIFACTS = ROOT / "test-artifacts"
+
 
 #: Small fits (the DE budget is not what is tested here), set through the sidebar's widgets.
 FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patience": 8, "tol": 0.0,
@@ -334,15 +335,7 @@ def test_a_free_tumbler_run_keeps_its_numbers_and_says_its_plots_need_a_re_run()
 FAST = {"Population": 20, "Max generations": 15, "Min generations": 0, "Tolerance, A²": 0, "Restarts": 1}
 
 
-def open_app(pg, url):
-    pg.set_default_timeout(90000)
-    pg.goto(url, timeout=120000)
-    pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=60000)
 
-
-def shot(pg, name):
-    ARTIFACTS.mkdir(exist_ok=True)
-    pg.screenshot(path=str(ARTIFACTS / f"app_{name}.png"))
 
 
 def wait_text(pg, pattern, timeout=120):

@@ -27,7 +27,6 @@ import time
 import pytest
 from test_app_browser import (
     fast_settings,
-    open_app,
     open_card,
     shot,
     type_number,
@@ -40,14 +39,6 @@ RUNNING = re.compile(r"Run 1 · generation \d+")
 TABS = ("Data", "Fit (live)", "Result", "3-D view", "Campaign", "Runs", "Help")
 
 
-@pytest.fixture()
-def page(browser, panel_server):
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-    pg = ctx.new_page()
-    open_app(pg, panel_server["url"])
-    yield pg
-    ctx.close()
-    assert panel_server["proc"].poll() is None, "the server died"
 
 
 def every_tab_at_1280_and_1920(page):
