@@ -1,8 +1,9 @@
 """The app walked through as a new analyst would, in a real browser.
 
 Headless Debian chromium (playwright) on the served app (fixture
-``panel_server``). What is checked, each as a state waited for with a
-generous deadline (never a timing):
+``panel_server``), one page walked through by the tests in their order.
+What is checked, each as a state waited for with a generous deadline
+(never a timing):
 
 * Run disables itself in the browser at the click (a double click starts
   one fit and raises no error), the progress bar and line appear, and the
@@ -25,6 +26,7 @@ import re
 import time
 
 import pytest
+from helpers import open_app
 from test_app_browser import (
     fast_settings,
     open_card,
@@ -36,6 +38,17 @@ from test_app_browser import (
 pytestmark = pytest.mark.browser
 
 RUNNING = re.compile(r"Run 1 · generation \d+")
+
+
+@pytest.fixture(scope="module")
+def page(browser, panel_server):
+    """One page walked through by every test here, in order (each leaves its cards folded)."""
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    pg = ctx.new_page()
+    open_app(pg, panel_server["url"])
+    yield pg
+    ctx.close()
+    assert panel_server["proc"].poll() is None, "the server died"
 TABS = ("Data", "Fit (live)", "Result", "3-D view", "Campaign", "Runs", "Help")
 
 
@@ -145,6 +158,7 @@ def test_three_bad_fields_are_marked_at_once_and_run_says_why_it_is_off(page):
         type_number(page, label, value)
     wait_gone(page, "Run is disabled")
     assert page.locator(".wb-error").count() == 0 and not run_button(page).is_disabled()
+    open_card(page, "3 · Fit settings")       # folded again
 
 
 def test_every_tab_fits_the_window_then_a_method_g_view_has_no_method_s_control_nor_the_old_result(page):
@@ -173,6 +187,8 @@ def test_every_tab_fits_the_window_then_a_method_g_view_has_no_method_s_control_
         not page.get_by_text("5 · Spacecraft panels").first.is_visible()
     assert page.get_by_role("gridcell", name="A", exact=True).count() == 0
     shot(page, "walk_03_gnss_controls")
+    for card in ("3 · Fit settings", "4 · Model and arc"):
+        open_card(page, card)      # folded again
 
 
 def test_tabs_are_keyboard_tabs(page):
