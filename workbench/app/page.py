@@ -117,10 +117,9 @@ class ReconApp(pn.viewable.Viewer):
         for part, names in WIDGETS.items():
             for name in names:
                 setattr(self, name, getattr(getattr(self, part), name))
-        self.w_run = pn.widgets.Button(label="▶ Run fit", color="primary", width=170, height=42,
-                                       description="Start the fit with the settings below")
-        self.w_stop = pn.widgets.Button(label="■ Stop", color="danger", width=170, height=42, disabled=True,
-                                        description="End the fit now, keeping the best solution so far")
+        # no tooltips: the Run button's would cover the Stop button beside it
+        self.w_run = pn.widgets.Button(label="▶ Run fit", color="primary", width=170, height=42)
+        self.w_stop = pn.widgets.Button(label="■ Stop", color="danger", width=170, height=42, disabled=True)
         # the run's progress under the buttons (the Fit tab has the details)
         self.run_bar = pn.indicators.Progress(value=-1, max=100, visible=False, sizing_mode="stretch_width",
                                               height=10, margin=(0, 10), bar_color="primary")
