@@ -9,7 +9,7 @@ and CI run) runs them all. The fixture below is a real app server
 import os
 
 import pytest
-from helpers import CHROMIUM, CHROMIUM_ARGS, open_app, served_app
+from helpers import CHROMIUM, CHROMIUM_ARGS, app_page, served_app
 
 #: Markers of the tests that only the full suite runs.
 FULL_ONLY = ("browser", "notebook", "slow")
@@ -74,9 +74,7 @@ def telemetry_bytes(tmp_path_factory):
 @pytest.fixture()
 def page(browser, panel_server):
     """A 1280 x 800 page of the served app, its Run button up."""
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-    pg = ctx.new_page()
-    open_app(pg, panel_server["url"])
+    ctx, pg = app_page(browser, panel_server["url"])
     yield pg
     ctx.close()
     assert panel_server["proc"].poll() is None, "the server died"

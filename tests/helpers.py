@@ -162,3 +162,22 @@ def shot(pg, name):
     """A screenshot of the page as ``test-artifacts/app_NAME.png``."""
     ARTIFACTS.mkdir(exist_ok=True)
     pg.screenshot(path=str(ARTIFACTS / f"app_{name}.png"))
+
+
+def app_page(browser, url):
+    """A new 1280 x 800 browser context and page of the served app at ``url``, Run up."""
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    pg = ctx.new_page()
+    open_app(pg, url)
+    return ctx, pg
+
+
+def set_fit_widgets(app, de, arc):
+    """Type the DE settings ``de`` and the arc ``arc`` (duration_s, step_s) into a ReconApp's widgets."""
+    widgets = {"population": app.w_population, "max_generations": app.w_max_gen,
+               "min_generations": app.w_min_gen, "patience": app.w_patience, "restarts": app.w_restarts,
+               "strategy": app.w_strategy, "polish": app.w_polish, "seed": app.w_seed, "tol": app.w_tol}
+    for k, v in de.items():
+        widgets[k].value = v
+    app.w_duration.value = arc["duration_s"]
+    app.w_step.value = arc["step_s"]

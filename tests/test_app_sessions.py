@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import panel as pn
 import pytest
-from helpers import open_app, shot
+from helpers import open_app, set_fit_widgets, shot
 
 from workbench.app import FitSession, ReconApp
 from workbench.app.run_history import (
@@ -54,13 +54,7 @@ SHORT_ARC = {"duration_s": 1200.0, "step_s": 20.0}
 
 
 def _set_fast(app, **de):
-    widgets = {"population": app.w_population, "max_generations": app.w_max_gen,
-               "min_generations": app.w_min_gen, "patience": app.w_patience, "restarts": app.w_restarts,
-               "strategy": app.w_strategy, "polish": app.w_polish, "seed": app.w_seed, "tol": app.w_tol}
-    for k, v in {**FAST_DE, **de}.items():
-        widgets[k].value = v
-    app.w_duration.value = SHORT_ARC["duration_s"]
-    app.w_step.value = SHORT_ARC["step_s"]
+    set_fit_widgets(app, {**FAST_DE, **de}, SHORT_ARC)
 
 
 def _run(app):

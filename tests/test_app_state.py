@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 import panel as pn
 import pytest
-from helpers import assert_same_parameters
+from helpers import assert_same_parameters, set_fit_widgets
 
 from workbench.app import FitSession, ReconApp, bundled_cases
 from workbench.core.errors import InputError
@@ -250,13 +250,7 @@ def _viewer_with_fast_fit(telemetry_bytes, **de):
     app = ReconApp()
     app.w_telemetry.filename = "short.csv"
     app.w_telemetry.value = telemetry_bytes
-    widgets = {"population": app.w_population, "max_generations": app.w_max_gen,
-               "min_generations": app.w_min_gen, "patience": app.w_patience, "restarts": app.w_restarts,
-               "strategy": app.w_strategy, "polish": app.w_polish, "seed": app.w_seed, "tol": app.w_tol}
-    for k, v in {**FAST_DE, **de}.items():
-        widgets[k].value = v
-    app.w_duration.value = SHORT_ARC["duration_s"]
-    app.w_step.value = SHORT_ARC["step_s"]
+    set_fit_widgets(app, {**FAST_DE, **de}, SHORT_ARC)
     assert not app.alert.visible, app.alert.object
     return app
 

@@ -26,7 +26,7 @@ import re
 import time
 
 import pytest
-from helpers import open_app
+from helpers import app_page
 from test_app_browser import (
     fast_settings,
     open_card,
@@ -43,9 +43,7 @@ RUNNING = re.compile(r"Run 1 · generation \d+")
 @pytest.fixture(scope="module")
 def page(browser, panel_server):
     """One page walked through by every test here, in order (each leaves its cards folded)."""
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-    pg = ctx.new_page()
-    open_app(pg, panel_server["url"])
+    ctx, pg = app_page(browser, panel_server["url"])
     yield pg
     ctx.close()
     assert panel_server["proc"].poll() is None, "the server died"
