@@ -32,7 +32,9 @@ pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[1]
 N_SESSIONS = 5
-SETTINGS = {"Max generations": 150}
+#: Short fits: each must only finish (any verdict), so that the results can be
+#: compared with the library's own fits of the same settings.
+SETTINGS = {"Max generations": 40}
 
 
 @pytest.fixture(scope="module")

@@ -619,6 +619,12 @@ def _scene_tree_text(frame):
     return frame.evaluate("() => document.body.innerText")
 
 
+#: Fraction of changed pixels below which two frames of an unmoving scene
+#: count as the same picture: SwiftShader's frame-to-frame noise reached
+#: 0.0047 in one clean-clone run, while a body turned by 30 % of the arc
+#: changed 0.034 or more of them.
+SETTLED = 0.006
+
 TIME_LINE = re.compile(r"t = (\d+) s .* of (\d+) s")
 
 
@@ -719,9 +725,16 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
             # the player moves the attitude the browser draws: the camera and the
             # scene are static, so the iframe's image changes only when the body
             # turns (and its panels recolour). Control: two frames without a move.
-            img0 = _frame_image(el_a, art / "viz3d_t0.png")
-            pa.wait_for_timeout(1000)
-            img1 = _frame_image(el_a, art / "viz3d_t0_again.png")
+            # Wait for the picture to settle first (the camera preset's move and
+            # late textures), so that "still" is rendering noise only.
+            frames = [_frame_image(el_a, art / "viz3d_t0.png")]
+
+            def settled():
+                pa.wait_for_timeout(1000)
+                frames.append(_frame_image(el_a, art / "viz3d_t0_again.png"))
+                return _changed_fraction(frames[-2], frames[-1]) < SETTLED
+            _wait_until(pa, settled, what="a settled 3-D picture")
+            img1 = frames[-1]
             pa.get_by_label("Speed").select_option("10×")
             pa.get_by_role("button", name="▶ Play").click()
             pa.get_by_role("button", name="‖ Pause").wait_for(timeout=60000)
@@ -740,8 +753,8 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
             _wait_until(pa, lambda: (pa.wait_for_timeout(1000), stopped())[1], what="the player paused")
             pa.wait_for_timeout(2000)
             img2 = _frame_image(el_a, art / "viz3d_t_later.png")
-            still, moved = _changed_fraction(img0, img1), _changed_fraction(img1, img2)
-            assert moved > 0.002 and moved > 10 * still, (still, moved)
+            still, moved = _changed_fraction(frames[-2], img1), _changed_fraction(img1, img2)
+            assert moved > 2 * SETTLED, (still, moved)
             # page B never received page A's spacecraft
             fb.get_by_role("button", name="Expand panel").click()
             _wait_until(pb, lambda: "Scene tree" in _scene_tree_text(fb), what="B's scene tree")
