@@ -58,7 +58,18 @@ def build_parser():
     r.add_argument("--report", type=Path, default=None, help="also write a self-contained HTML report")
     r.add_argument("--seed", type=int, default=None, help="DE seed (overrides [de].seed)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
+    r.add_argument("--aem", type=Path, default=None,
+                   help="also write the attitude as a CCSDS AEM (KVN), relative to GCRS (the free tumbler: "
+                        "its Sun frame)")
     r.set_defaults(func=cmd_reconstruct)
+    x = sub.add_parser("export", help="write a result JSON's attitude as a CCSDS Attitude Ephemeris Message",
+                       epilog="Example: workbench export result.json --aem result.aem --frame orbital")
+    x.add_argument("result", type=Path, help="a result JSON (workbench reconstruct --out, the app's download)")
+    x.add_argument("--aem", type=Path, required=True, help="the AEM file to write (KVN, CCSDS 504.0-B-2)")
+    x.add_argument("--frame", choices=("gcrs", "orbital"), default=None,
+                   help="REF_FRAME_A: gcrs (GCRF, the default) or orbital (RSW, the orbital frame); a "
+                        "free-tumbler result has neither and is written in its own frame INERTIAL_SUN")
+    x.set_defaults(func=cmd_export)
     _add_campaign_commands(sub)
     d = sub.add_parser("samples", help="list the bundled sample cases (their names work as CASE)")
     d.set_defaults(func=cmd_samples)
@@ -171,10 +182,41 @@ def format_result(result):
     return "\n".join(rows)
 
 
+def check_output_folder(path, option):
+    """Refuse an output path whose folder is missing or not writable, before any work
+    (one line naming the option and the path the user gave)."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise InputError(f"the folder {folder} does not exist", str(path), option)
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"the folder {folder} is not writable", str(path), option)
+
+
+def cmd_export(args):
+    import json
+
+    from workbench.methods.export import write_result_aem
+
+    check_output_folder(args.aem, "--aem")
+    if not args.result.is_file():
+        raise InputError("file not found", str(args.result))
+    try:
+        doc = json.loads(args.result.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        where = f"line {e.lineno}" if isinstance(e, json.JSONDecodeError) else None
+        raise InputError(f"not a result JSON ({e.msg if isinstance(e, json.JSONDecodeError) else e.reason})",
+                         str(args.result), where) from None
+    write_result_aem(doc, args.aem, frame=args.frame, source=str(args.result))
+    print(f"wrote {args.aem}")
+    return 0
+
+
 def cmd_reconstruct(args):
     from workbench.methods import method_of, reconstruct
     from workbench.viz.figures import write_report
 
+    if args.aem is not None:
+        check_output_folder(args.aem, "--aem")
     path = case_path(args.case)
     case = load_case(path)
     if args.telemetry is not None:
@@ -213,6 +255,10 @@ def cmd_reconstruct(args):
     if args.report:
         write_report(result, args.report)
         print(f"wrote {args.report}")
+    if args.aem is not None:
+        from workbench.methods.export import write_result_aem
+        write_result_aem(result.to_json(), args.aem)
+        print(f"wrote {args.aem}")
     # interrupted by Ctrl-C: the best result so far is written, the status says so
     return 130 if result.cancelled else 0
 

@@ -38,6 +38,7 @@ from workbench.core.errors import InputError
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_to_dict, dump_case, load_case
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
+from workbench.methods.export import result_aem
 from workbench.methods.restore import restorable, restore_result
 
 #: What a method's telemetry file is, for the message when a loaded file is not one.
@@ -522,6 +523,10 @@ class FitSession(BackgroundJob):
 
     def history_csv(self):
         return self.result.history_frame().to_csv(index=False)
+
+    def aem_text(self):
+        """The result as a CCSDS AEM (relative to GCRS; the free tumbler in its own frame)."""
+        return result_aem(self.result.to_json())
 
     def case_toml(self):
         case = self.run_case or self.case

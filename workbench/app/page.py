@@ -68,7 +68,7 @@ WIDGETS = {
     "panels_card": ("w_panels",),
     "fit_tab": ("progress", "bar", "conv_source", "conv_fig", "best_table", "live_pane"),
     "data_tab": ("data_info", "data_table", "data_plots"),
-    "result_tab": ("result_pane", "w_dl_json", "w_dl_csv", "w_dl_toml"),
+    "result_tab": ("result_pane", "w_dl_json", "w_dl_csv", "w_dl_aem", "w_dl_toml"),
     "view3d": ("w_time", "w_source3d", "time_info", "view_frame"),
 }
 

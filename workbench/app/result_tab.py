@@ -8,6 +8,7 @@ stays, under a banner, and the downloads say they are of the previous run).
 
 import html
 import io
+import re
 
 import numpy as np
 import panel as pn
@@ -27,13 +28,21 @@ from workbench.viz.figures import (
 #: What the tab shows before the first result.
 NO_RESULT = "No result yet: run a fit."
 #: The download buttons' labels (a stale result's get :data:`PREVIOUS` appended).
-LABELS = {"json": "Result JSON", "csv": "Attitude history CSV", "toml": "Case TOML (reproduce)"}
+LABELS = {"json": "Result JSON", "csv": "Attitude history CSV", "aem": "Attitude AEM (CCSDS)",
+          "toml": "Case TOML (reproduce)"}
 PREVIOUS = " (previous run)"
 
 
+def aem_filename(case_name):
+    """The AEM download's file name: the case's name with characters safe in a file name."""
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", str(case_name)).strip("._") or "attitude"
+    return f"{stem}.aem"
+
+
 class ResultTab(pn.viewable.Viewer):
-    """A finished fit's result and its three downloads (of the session's
-    ``result_json``, ``history_csv`` and ``case_toml``)."""
+    """A finished fit's result and its four downloads (of the session's
+    ``result_json``, ``history_csv``, ``aem_text`` and ``case_toml``; the AEM
+    is named after the case, ``<case>.aem``)."""
 
     def __init__(self, session, **params):
         super().__init__(**params)
@@ -46,10 +55,14 @@ class ResultTab(pn.viewable.Viewer):
         self.w_dl_csv = pn.widgets.FileDownload(callback=lambda: io.StringIO(session.history_csv()),
                                                 filename="attitude_history.csv", label=LABELS["csv"],
                                                 color="success", width=260, disabled=True)
+        self.w_dl_aem = pn.widgets.FileDownload(callback=lambda: io.StringIO(session.aem_text()),
+                                                filename="attitude.aem", label=LABELS["aem"],
+                                                color="success", width=240, disabled=True)
         self.w_dl_toml = pn.widgets.FileDownload(callback=lambda: io.StringIO(session.case_toml()),
                                                  filename="case.toml", label=LABELS["toml"],
                                                  color="success", width=260, disabled=True)
-        self._downloads = {"json": self.w_dl_json, "csv": self.w_dl_csv, "toml": self.w_dl_toml}
+        self._downloads = {"json": self.w_dl_json, "csv": self.w_dl_csv, "aem": self.w_dl_aem,
+                           "toml": self.w_dl_toml}
         self._layout = pn.Column(self.banner, pn.Row(*self._downloads.values()), self.result_pane,
                                  sizing_mode="stretch_width")
 
@@ -77,6 +90,7 @@ class ResultTab(pn.viewable.Viewer):
         datetime or None) is the run's start, shown in the header.
         """
         head = pn.pane.HTML(result_header_html(r, started_utc), sizing_mode="stretch_width")
+        self.w_dl_aem.filename = aem_filename(r.case.name)
         if method_of_result(r).name == "gnss":
             self._show_gnss(r, with_time, head)
         else:

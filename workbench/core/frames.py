@@ -268,3 +268,78 @@ def rotate(matrix: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.fl
 
     """Apply ``(..., 3, 3)`` matrices to ``(..., 3)`` vectors."""
     return np.einsum("...ij,...j->...i", matrix, v)
+
+
+def inertial_attitude(q_BO: ArrayLike, A_OI: ArrayLike) -> NDArray[np.float64]:
+    """The attitude of the body relative to the inertial frame, from its attitude
+    relative to the orbital frame.
+
+    Parameters
+    ----------
+    q_BO : array_like, shape (..., 4)
+        Body relative to the orbital frame O (``A(q_BO) = A_BO``).
+    A_OI : array_like, shape (..., 3, 3)
+        Inertial to orbital components (:func:`orbital_frame`).
+
+    Returns
+    -------
+    q_BI : ndarray, shape (..., 4)
+        Body relative to the inertial frame, the same convention:
+        ``A(q_BI) = A_BI = A_BO @ A_OI``, scalar first, ``q0 >= 0``.
+
+    Notes
+    -----
+    The chain of direction-cosine matrices ``v_B = A_BO (A_OI v_I)``
+    [MC14, ch. 2], the quaternion back from the product by Shepperd's method.
+    """
+    A_BI = np.matmul(attitude_matrix(q_BO), np.asarray(A_OI, dtype=float))
+    return quaternion_from_matrix(A_BI)
+
+
+def inertial_body_rate(omega_BO_B: ArrayLike, q_BO: ArrayLike, omega_OI_O: ArrayLike) -> NDArray[np.float64]:
+    """Body rate relative to the inertial frame, body axes.
+
+    ``omega_BI_B = omega_BO_B + A_BO omega_OI_O``: angular velocities of
+    chained frames add, each turned into body axes [MC14, ch. 3].
+
+    Parameters
+    ----------
+    omega_BO_B : array_like, shape (..., 3)
+        Rate of the body relative to O, body axes (rad/s).
+    q_BO : array_like, shape (..., 4)
+    omega_OI_O : array_like, shape (..., 3)
+        Rate of O relative to the inertial frame, O axes; ``(0, 0, w_orb)``
+        in the dynamics model (``docs/design.md``, section 3).
+    """
+    return np.asarray(omega_BO_B, dtype=float) + rotate(attitude_matrix(q_BO), np.asarray(omega_OI_O, dtype=float))
+
+
+def orbital_body_rate(omega_BI_B: ArrayLike, q_BO: ArrayLike, omega_OI_O: ArrayLike) -> NDArray[np.float64]:
+    """Body rate relative to the orbital frame, body axes: the inverse of
+    :func:`inertial_body_rate`, ``omega_BO_B = omega_BI_B - A_BO omega_OI_O``."""
+    return np.asarray(omega_BI_B, dtype=float) - rotate(attitude_matrix(q_BO), np.asarray(omega_OI_O, dtype=float))
+
+
+def quaternion_continuous(q: ArrayLike) -> NDArray[np.float64]:
+    """A time series of quaternions with the sign of each chosen so consecutive ones
+    are on the same side (``q[i] . q[i-1] >= 0``).
+
+    ``q`` and ``-q`` are the same attitude [MC14, ch. 2]; a series that jumps
+    between them (as :func:`quaternion_from_matrix`'s ``q0 >= 0`` does when
+    the rotation angle passes pi) cannot be interpolated component-wise.
+
+    Parameters
+    ----------
+    q : array_like, shape (n, 4)
+
+    Returns
+    -------
+    ndarray, shape (n, 4)
+        The first quaternion as given, each next one possibly negated.
+    """
+    q = np.array(q, dtype=float)
+    if len(q) < 2:
+        return q
+    flip = np.einsum("ij,ij->i", q[1:], q[:-1]) < 0.0
+    sign = np.concatenate([[1.0], np.cumprod(np.where(flip, -1.0, 1.0))])
+    return q * sign[:, None]

@@ -180,6 +180,30 @@ def skyfield_times(epoch: _dt.datetime | str, t_s: ArrayLike) -> Time:
     return _cached_times(epoch, t_s.tobytes())
 
 
+def utc_iso(epoch: _dt.datetime | str, t_s: ArrayLike, places: int = 6) -> list[str]:
+    """ISO 8601 UTC time tags of ``epoch + t_s``, e.g. ``2013-05-16T21:13:00.000000Z``.
+
+    The seconds are added on the TAI scale like every time of an arc
+    (:func:`skyfield_times`), so a tag inside a leap second reads ``:60``
+    (skyfield's ``Time.utc_iso`` [Sky19]).
+
+    Parameters
+    ----------
+    epoch : datetime.datetime or str
+        Arc start (UTC).
+    t_s : array_like, shape (n,)
+        Elapsed SI seconds from ``epoch``.
+    places : int
+        Decimal places of the seconds.
+
+    Returns
+    -------
+    list of str
+    """
+    tags = skyfield_times(epoch, t_s).utc_iso(places=places)
+    return [str(tags)] if isinstance(tags, str) else [str(s) for s in tags]
+
+
 # ---------------------------------------------------------------------------
 # TLE
 # ---------------------------------------------------------------------------

@@ -9,7 +9,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench import __version__
-from workbench.core.frames import euler_from_quaternion, quaternion_distance
+from workbench.core.frames import (
+    euler_from_quaternion,
+    inertial_attitude,
+    orbital_body_rate,
+    quaternion_continuous,
+    quaternion_distance,
+)
+from workbench.core.orbit import utc_iso
 from workbench.core.parameters import PARAMETERS
 from workbench.io.case import case_to_dict
 
@@ -148,24 +155,74 @@ class FitResult:
                         "angle_from_best_deg": math.degrees(float(quaternion_distance(self.q[0], m.q0))),
                         "values": {n: float(v) for n, v in zip(self.names, m.x, strict=True)}}
                        for m in self.minima[1:]],
-            "attitude_history": {"t_s": self.t.tolist(), "q": self.q.tolist(),
-                                 "omega_rad_s": self.omega_B.tolist()},
+            "attitude_history": self._history_document(),
             "workbench_version": __version__,
             "seed": self.case.de.seed,
             "case": case_to_dict(self.case),
         }
+
+    def inertial_history(self):
+        """The attitude history with UTC time tags and relative to GCRS, through the
+        orbit of the fit (``self.problem.arc``); None without the problem.
+
+        Returns
+        -------
+        dict or None
+            ``utc`` (ISO 8601 tags of ``arc.epoch + t``), ``q_BI`` (n, 4)
+            (body relative to GCRS, ``A_BI = A_BO A_OI``, signs continuous), ``omega_BI_B``
+            (n, 3) and ``omega_BO_B`` (n, 3) rad/s (body axes, relative to
+            GCRS and to the orbital frame).
+
+        Notes
+        -----
+        The state of the dynamics is the absolute rate (``docs/design.md``,
+        section 3), so ``omega_BI_B`` is ``omega_B``; the orbital frame turns
+        at ``(0, 0, w_orb)`` in its own axes, the rate the model's kinematics
+        use, and ``omega_BO_B = omega_BI_B - A_BO (0, 0, w_orb)``.
+        """
+        arc = getattr(self.problem, "arc", None)
+        if arc is None or len(arc.t) != len(self.t) or not np.allclose(arc.t, self.t):
+            return None
+        omega_OI_O = np.zeros((len(self.t), 3))
+        omega_OI_O[:, 2] = arc.env.w_orb
+        # sign-continuous, as the orbital-frame history is: an AEM reader may interpolate component-wise
+        q_BI = quaternion_continuous(inertial_attitude(self.q, arc.A_OI))
+        return {"utc": utc_iso(arc.epoch, self.t), "q_BI": q_BI,
+                "omega_BI_B": np.asarray(self.omega_B, dtype=float),
+                "omega_BO_B": orbital_body_rate(self.omega_B, self.q, omega_OI_O)}
+
+    def _history_document(self):
+        """The ``attitude_history`` of the result JSON (``docs/formats.md``)."""
+        doc = {"t_s": self.t.tolist(), "q": self.q.tolist(), "omega_rad_s": self.omega_B.tolist(),
+               "q_frame": "orbital"}
+        inertial = self.inertial_history()
+        if inertial is not None:
+            doc.update({"utc": inertial["utc"], "inertial_frame": "GCRS", "q_BI": inertial["q_BI"].tolist(),
+                        "omega_BI_rad_s": inertial["omega_BI_B"].tolist(),
+                        "omega_BO_rad_s": inertial["omega_BO_B"].tolist()})
+        return doc
 
     def to_json(self):
         """The result JSON document of ``docs/formats.md`` (plus diagnostics)."""
         return jsonable(self._document())
 
     def history_frame(self):
-        """Attitude history as a table (time, quaternion, Euler angles, rates)."""
+        """Attitude history as a table (time, quaternion, Euler angles, rates; with the
+        orbit, UTC and the attitude relative to GCRS: ``docs/formats.md``)."""
         import pandas as pd  # optional heavy dependency, only for tables
         psi, alpha, phi = euler_from_quaternion(self.q)
-        return pd.DataFrame({
-            "t_s": self.t, "q0": self.q[:, 0], "q1": self.q[:, 1], "q2": self.q[:, 2],
+        cols = {"t_s": self.t}
+        inertial = self.inertial_history()
+        if inertial is not None:
+            cols["utc"] = inertial["utc"]
+        cols.update({
+            "q0": self.q[:, 0], "q1": self.q[:, 1], "q2": self.q[:, 2],
             "q3": self.q[:, 3], "psi_deg": np.degrees(psi), "alpha_deg": np.degrees(alpha),
             "phi_deg": np.degrees(phi), "wx_deg_s": np.degrees(self.omega_B[:, 0]),
             "wy_deg_s": np.degrees(self.omega_B[:, 1]), "wz_deg_s": np.degrees(self.omega_B[:, 2]),
         })
+        if inertial is not None:
+            q_BI, w_BO = inertial["q_BI"], np.degrees(inertial["omega_BO_B"])
+            cols.update({f"q_BI_{k}": q_BI[:, k] for k in range(4)})
+            cols.update({f"w{a}_BO_deg_s": w_BO[:, k] for k, a in enumerate("xyz")})
+        return pd.DataFrame(cols)

@@ -17,6 +17,7 @@ import numpy as np
 
 from workbench import __version__
 from workbench.core.frames import euler_from_quaternion
+from workbench.core.orbit import utc_iso
 from workbench.fit.progress import Progress
 from workbench.fit.results import jsonable, parameters_document
 from workbench.fit.statistics import FLOOR_CHI2
@@ -32,6 +33,12 @@ def quantisation_sigma(quantum_a):
     """Noise of a reading quantised to ``quantum_a`` steps (4.66 mA for BIRDS):
     ``q / sqrt(12)`` (uniform rounding error), A; the floor of the reduced chi-square."""
     return quantum_a / math.sqrt(12.0)
+
+
+#: What the result JSON of a free-tumbler fit says of its frame (``attitude_history.note``).
+INERTIAL_NOTE = ("q is the body relative to the Sun frame I (inertial, the Sun on +Y_I); the rotation about "
+                 "the Sun line is not observable (fixed by psi = 0), so the fit has no absolute inertial "
+                 "orientation: no attitude relative to GCRS. The body rates are relative to an inertial frame.")
 
 
 @dataclass
@@ -202,22 +209,47 @@ class TumblerResult:
             "stages": [s.__dict__ for s in self.fit.stages],
             "session": {"source": self.session.source, "offsets_a": self.session.offsets.tolist(),
                         "dead": self.session.dead.tolist(), "sunlit_s": self.session.sunlit},
-            "attitude_history": {"t_s": self.fit.t.tolist(), "q": self.fit.q.tolist(),
-                                 "omega_rad_s": self.fit.omega_B.tolist()},
+            "attitude_history": self._history_document(),
             "workbench_version": __version__,
             "case": case_to_dict(self.case),
         }
         return jsonable(doc)
 
+    @property
+    def utc_nominal(self):
+        """True when the time tags are nominal: a BIRDS export has relative times only,
+        its epoch is the date of its file name at 00:00 UTC (``docs/formats.md``)."""
+        return self.case.telemetry_format == "birds"
+
+    def utc(self):
+        """ISO 8601 UTC time tags of the samples (session epoch + session seconds);
+        None without an epoch. Nominal when :attr:`utc_nominal`."""
+        if self.session.epoch is None:
+            return None
+        return utc_iso(self.session.epoch, self.fit.t + self.fit.t0_s)
+
+    def _history_document(self):
+        """The ``attitude_history`` of the result JSON: the attitude relative to the Sun
+        frame I only, which has no absolute inertial orientation."""
+        f = self.fit
+        return {"t_s": f.t.tolist(), "q": f.q.tolist(), "omega_rad_s": f.omega_B.tolist(),
+                "q_frame": "inertial-sun", "utc": self.utc(), "utc_nominal": self.utc_nominal,
+                "inertial_frame": None, "q_BI": None, "absolute_inertial_orientation": False,
+                "note": INERTIAL_NOTE}
+
     def history_frame(self):
-        """Attitude history as a table (time from the arc start, quaternion, rates)."""
+        """Attitude history as a table (time from the arc start, UTC, quaternion, rates)."""
         # pandas is slow to import and only the table needs it
         import pandas as pd
         f = self.fit
-        return pd.DataFrame({"t_s": f.t, "t_session_s": f.t + f.t0_s,
-                             "q0": f.q[:, 0], "q1": f.q[:, 1], "q2": f.q[:, 2], "q3": f.q[:, 3],
-                             "wx_deg_s": np.degrees(f.omega_B[:, 0]), "wy_deg_s": np.degrees(f.omega_B[:, 1]),
-                             "wz_deg_s": np.degrees(f.omega_B[:, 2])})
+        cols = {"t_s": f.t, "t_session_s": f.t + f.t0_s}
+        utc = self.utc()
+        if utc is not None:
+            cols["utc"] = utc
+        cols.update({"q0": f.q[:, 0], "q1": f.q[:, 1], "q2": f.q[:, 2], "q3": f.q[:, 3],
+                     "wx_deg_s": np.degrees(f.omega_B[:, 0]), "wy_deg_s": np.degrees(f.omega_B[:, 1]),
+                     "wz_deg_s": np.degrees(f.omega_B[:, 2])})
+        return pd.DataFrame(cols)
 
 
 def model_parameters(case):

@@ -9,6 +9,7 @@ and the case-file entry point :func:`build_tumbler_problem`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime
 
 import numpy as np
 
@@ -41,6 +42,7 @@ class Session:
     dead: np.ndarray
     sunlit: list
     source: str
+    epoch: datetime | None = None    # UTC of t_s = 0 (nominal for a BIRDS export: its date at 00:00)
 
 
 def prepare_session(telemetry, normals_B=None, quantum_a=None, columns=None):
@@ -65,7 +67,7 @@ def prepare_session(telemetry, normals_B=None, quantum_a=None, columns=None):
     return Session(t_s=np.asarray(telemetry.t_s, float), currents=cur,
                    columns=list(columns or telemetry.columns), normals_B=normals, eclipse=ecl,
                    offsets=off, dead=dead, sunlit=sunlit_arcs(telemetry.t_s, ecl),
-                   source=telemetry.source)
+                   source=telemetry.source, epoch=getattr(telemetry, "epoch", None))
 
 
 def arc_problem(session, t_start, duration_s, settings):
