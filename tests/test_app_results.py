@@ -64,7 +64,7 @@ class _Session:
     def result_json(self):
         return "{}"
 
-    history_csv = case_toml = result_json
+    history_csv = case_toml = aem_text = result_json
 
 
 @pytest.fixture(scope="module")
@@ -212,7 +212,7 @@ def test_the_header_names_case_method_start_status_and_quality(results):
 def test_mark_stale_clear_and_show_move_the_state_and_the_downloads(results):
     r = results["S"]
     tab = ResultTab(_Session())
-    downloads = (tab.w_dl_json, tab.w_dl_csv, tab.w_dl_toml)
+    downloads = (tab.w_dl_json, tab.w_dl_csv, tab.w_dl_aem, tab.w_dl_toml)
     assert tab.state == "empty" and all(w.disabled for w in downloads)
     tab.mark_stale("population 20 -> 40")        # nothing to mark
     assert tab.state == "empty" and not tab.banner.visible

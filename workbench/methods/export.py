@@ -205,8 +205,8 @@ def aem_segment(doc, frame=None, source="result JSON"):
     comments.append(f"REF_FRAME_B {BODY_FRAME}: the body's principal axes of inertia X_c, Y_c, Z_c.")
     comments.append("Quaternions rotate REF_FRAME_A into REF_FRAME_B (504.0-B-2 annex F2), scalar QC last; "
                     f"ANGVEL: the rate of {BODY_FRAME} relative to REF_FRAME_A in {BODY_FRAME} axes, deg/s.")
-    comments.append("The samples are the fitted model on its time grid; between them the motion is the "
-                    "model's, not an interpolation of measurements.")
+    comments.append("The samples are the fitted model at its own times (the model grid; the telemetry samples "
+                    "for the free tumbler), not measurements.")
     if tumbler and doc.get("attitude_history", {}).get("utc_nominal"):
         comments.append("Time tags NOMINAL: the telemetry has relative times only; their origin is the date of "
                         "the telemetry file at 00:00 UTC.")
