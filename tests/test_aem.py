@@ -308,3 +308,13 @@ def test_the_result_tab_offers_the_aem_beside_the_other_downloads(run):
     assert not tab.w_dl_aem.disabled and "previous run" in tab.w_dl_aem.label
     tab.clear()
     assert tab.w_dl_aem.disabled
+
+
+def test_object_id_is_the_international_designator_of_the_tle(run):
+    # truth: BEESAT-3 (NORAD 39134) flew from the Bion-M No. 1 launch, COSPAR 2013-015E
+    from workbench.methods.export import result_aem
+    lines = (ROOT / "data" / "orbits" / "somp-39134-2014-01-30.tle").read_text().splitlines()
+    doc = json.loads(json.dumps(run["doc"]))
+    doc["case"]["orbit"]["tle"] = [ln for ln in lines if ln[:2] in ("1 ", "2 ")]
+    aem = ccsds_ndm.Aem.from_str(result_aem(doc))
+    assert aem.segments[0].metadata.object_id == "2013-015E"
