@@ -8,8 +8,8 @@ The quaternion "from frame A to frame B" of 504.0-B-2 (annex F2) has the
 frame-transformation matrix ``X_B = M_BA X_A`` printed there; it is the
 matrix ``A(q)`` of the workbench (``docs/design.md``, section 2), so the
 workbench's ``q_BA = (q0, q1, q2, q3)`` is written as ``Q1 Q2 Q3 QC =
-q1 q2 q3 q0`` (the scalar always last in issue 2 of the standard, which
-dropped issue 1's ``QUATERNION_TYPE`` and ``ATTITUDE_DIR``: the direction is
+q1 q2 q3 q0`` (the scalar always last in 504.0-B-2, which dropped
+504.0-B-1's ``QUATERNION_TYPE`` and ``ATTITUDE_DIR``: the direction is
 A to B and the order fixed). ``ANGVEL`` is the angular velocity of B
 relative to A (annex F4), deg/s, in the axes of ``ANGVEL_FRAME``.
 """
