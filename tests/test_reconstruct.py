@@ -202,11 +202,13 @@ def test_cli_reconstruct_writes_result_and_offline_report(tmp_path):
     p.write_text(text)
     r = run_cli("reconstruct", p, "--out", tmp_path / "r.json", "--report", tmp_path / "r.html",
                 "--quiet")
-    assert r.returncode == 0, r.stderr
+    # ten generations do not reach the noise floor: exit status 3, the outputs still written
+    assert r.returncode == 3, r.stderr
     for name in ("wx", "psi", "lambda", "p", "k_a", "Euler angles", "|w| at t0", "sigma_fit"):
         assert name in r.stdout
     doc = json.loads((tmp_path / "r.json").read_text())
     assert doc["generations"] == 10 and doc["case"]["de"]["population"] == 20
+    assert doc["noise_floor_reached"] is False
     html = (tmp_path / "r.html").read_text()
     # self-contained: Bokeh inlined, nothing fetched from a server
     assert "Bokeh" in html and "<script src=\"http" not in html and "cdn.bokeh" not in html
@@ -262,4 +264,4 @@ def test_parameters_the_model_does_not_use_are_fixed(case):
 def test_unwritable_output_exits_2(tmp_path):
     r = run_cli("simulate", SAMPLE, "--out", "/dev/null/sub")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "cannot write" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "--out /dev/null/sub: " in r.stderr

@@ -1,24 +1,27 @@
 """The ``workbench`` command line (``docs/formats.md``).
 
 Exit status 0 on success, 2 on bad input with a one-line message on stderr
-(never a traceback for a user mistake), 130 when interrupted.
+(never a traceback for a user mistake), 3 when ``reconstruct`` wrote a result
+that did not reach the noise floor, 130 when interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 from workbench import __version__
 from workbench.core.errors import InputError
-from workbench.io.atomic import write_json_atomic
-from workbench.io.case import PARAMETERS, load_case
+from workbench.io.atomic import write_json_atomic, write_text_atomic
+from workbench.io.case import PARAMETERS, check_de, load_case
 from workbench.io.samples import sample_cases
 
 # The layers a command runs (methods, simulation, campaign, viz, app) are
@@ -27,7 +30,17 @@ from workbench.io.samples import sample_cases
 # or another command should not wait for.
 
 
+#: Exit status of ``reconstruct`` when the result is written but the fit did
+#: not reach the noise floor (the result's ``floor_reached`` is false).
+EXIT_ABOVE_FLOOR = 3
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        # epilogs keep their lines: each command's --help ends with an example
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):
         # argparse prints usage + message and exits 2: keep it one line
         sys.stderr.write(f"workbench: error: {message}\n")
@@ -35,11 +48,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    p = _Parser(prog="workbench", description="Attitude reconstruction workbench.")
+    p = _Parser(prog="workbench", description="Attitude reconstruction workbench.",
+                epilog=example("workbench samples", "workbench reconstruct aist-like --out out/result.json",
+                               "workbench COMMAND --help"))
     p.add_argument("--version", action="version", version=f"workbench {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    # not required: `workbench` alone prints this usage (main)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    s = sub.add_parser("simulate", help="make synthetic telemetry and truth.json from a case's [truth]")
+    s = sub.add_parser("simulate", help="make synthetic telemetry and truth.json from a case's [truth]",
+                       epilog=example("workbench simulate aist-like --out out/aist-like --seed 1 --noise 0.01"))
     s.add_argument("case", type=Path, help=CASE_HELP)
     s.add_argument("--out", type=Path, required=True, help="output folder")
     s.add_argument("--seed", type=int, default=None, help="noise seed (default: [de].seed)")
@@ -49,24 +66,97 @@ def build_parser():
                         "(default [gnss].loss_of_lock)")
     s.set_defaults(func=cmd_simulate)
 
-    r = sub.add_parser("reconstruct", help="fit the attitude motion to the case's telemetry")
+    r = sub.add_parser("reconstruct", help="fit the attitude motion to the case's telemetry",
+                       epilog=RECONSTRUCT_EXIT_STATUS + "\n\n" + example(
+                           "workbench reconstruct aist-like --out out/result.json --history out/attitude.csv",
+                           "workbench reconstruct aist-like --max-generations 50 --population 30 --restarts 0"))
     r.add_argument("case", type=Path, help=CASE_HELP)
     r.add_argument("--telemetry", type=Path, default=None, help="telemetry file (overrides [telemetry].file)")
     r.add_argument("--out", type=Path, default=None,
                    help="result JSON (default: result.json beside the case; NAME-result.json in the "
                         "current folder for a bundled sample)")
     r.add_argument("--report", type=Path, default=None, help="also write a self-contained HTML report")
-    r.add_argument("--seed", type=int, default=None, help="DE seed (overrides [de].seed)")
+    r.add_argument("--history", type=Path, default=None, metavar="FILE.csv",
+                   help="also write the attitude history CSV (time, quaternion, Euler angles, body rates "
+                        "on the model grid; the app's Attitude history CSV download)")
+    r.add_argument("--seed", type=int, default=None,
+                   help="DE seed, >= 0 (overrides [de].seed; free tumbler: [tumbler].seed)")
+    r.add_argument("--population", type=int, default=None, metavar="N",
+                   help="DE population size, the members of each generation (not a multiplier per "
+                        "parameter), >= 5 (overrides [de].population; free tumbler: [tumbler].population)")
+    r.add_argument("--max-generations", type=int, default=None, metavar="N",
+                   help="generations per DE run at most, >= 1 (overrides [de].max_generations; free "
+                        "tumbler: [tumbler].max_generations, per continuation stage)")
+    r.add_argument("--restarts", type=int, default=None, metavar="N",
+                   help="further DE runs at most after the first, >= 0 (0: one run); a run that "
+                        "reaches the noise floor (free tumbler: agrees with an earlier one) ends the "
+                        "search. Sets the case's restarts, which counts every run, to N + 1")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_reconstruct)
     _add_campaign_commands(sub)
-    d = sub.add_parser("samples", help="list the bundled sample cases (their names work as CASE)")
+    d = sub.add_parser("samples", help="list the bundled sample cases (their names work as CASE)",
+                       epilog=example("workbench samples"))
     d.set_defaults(func=cmd_samples)
     return p
 
 
 #: Help of every command's CASE argument.
 CASE_HELP = "a case file, or the name of a bundled sample (workbench samples lists them)"
+
+#: The exit statuses of ``workbench reconstruct`` (its --help).
+RECONSTRUCT_EXIT_STATUS = """\
+exit status:
+  0    the fit reached the noise floor
+  2    bad input or a bad option (one line on stderr; nothing is fitted)
+  3    the fit did not reach the noise floor (the result is still written)
+  130  interrupted with Ctrl-C (the best result so far is written)"""
+
+
+def example(*commands):
+    """The epilog that ends a command's ``--help``: its example command lines."""
+    return "example" + ("s" if len(commands) > 1 else "") + ":\n" + "\n".join(f"  {c}" for c in commands)
+
+
+def check_output(path, given, folder=False):
+    """Refuse an output that cannot be written, before any work.
+
+    ``path`` is a file whose folder must exist, or with ``folder`` a folder
+    the command makes (with its parents). Raises :class:`InputError` naming
+    ``given`` (the option and the path as the user typed them) when the
+    folder is missing, is not a folder or is not writable; writability is
+    tried, not inferred from permission bits (a read-only file system, or
+    root, defeat those).
+    """
+    path = Path(path)
+    if folder:
+        if path.exists() and not path.is_dir():
+            raise InputError("exists and is not a folder", given)
+        target = path
+        while not target.exists() and target != target.parent:
+            target = target.parent      # the nearest existing folder must take the new ones
+    else:
+        if path.is_dir():
+            raise InputError("is a folder: give a file name", given)
+        target = path.parent
+        if not target.exists():
+            raise InputError(f"the folder {target} does not exist", given)
+    if not target.is_dir():
+        raise InputError(f"{target} is not a folder", given)
+    try:
+        fd, probe = tempfile.mkstemp(dir=target, prefix=".workbench-write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(f"the folder {target} is not writable ({e.strerror or e})", given) from None
+
+
+def check_input_file(path, option):
+    """Refuse an input file an option names that is missing or not a file (one line naming the option)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("no such file", f"{option} {path}")
+    if not path.is_file():
+        raise InputError("not a file", f"{option} {path}")
 
 
 def case_path(arg):
@@ -89,6 +179,7 @@ def cmd_samples(args):
 
 
 def cmd_simulate(args):
+    check_output(args.out, f"--out {args.out}", folder=True)
     from workbench.methods import method_of
     from workbench.simulation import simulate, simulate_gnss, write_simulation
 
@@ -171,7 +262,49 @@ def format_result(result):
     return "\n".join(rows)
 
 
+#: ``reconstruct``'s search options: argument name -> option (each sets the
+#: case key of the same name, ``[de]`` or the free tumbler's ``[tumbler]``).
+SEARCH_OPTIONS = {"seed": "--seed", "population": "--population", "max_generations": "--max-generations",
+                  "restarts": "--restarts"}
+
+
+def apply_search_options(case, args, tumbler):
+    """Set the search options given on the command line into ``case``.
+
+    Each value is checked against the case keys' own ranges
+    (:func:`workbench.io.case.check_de`), so the error names the option.
+    ``--restarts N`` counts the runs after the first: the case key counts
+    every run, so it becomes N + 1. The free tumbler reads these keys from
+    ``[tumbler]`` (its ``seed`` defaulting to ``[de].seed``).
+    """
+    for key, option in SEARCH_OPTIONS.items():
+        given = getattr(args, key)
+        if given is None:
+            continue
+        value = given + 1 if key == "restarts" else given
+        if key == "restarts" and given < 0:
+            raise InputError(f"must be >= 0 (the DE runs after the first), got {given}", f"{option} {given}")
+        if key == "restarts" and given > 0 and not tumbler and case.de.strategy == "published":
+            raise InputError("[de].strategy \"published\" makes one DE run: give 0 or use strategy "
+                             "\"robust\"", f"{option} {given}")
+        try:
+            check_de(dataclasses.replace(case.de, **{key: value}))
+        except InputError as e:
+            raise InputError(e.message, f"{option} {given}") from None
+        if tumbler:
+            case.tumbler[key] = value
+        else:
+            setattr(case.de, key, value)
+
+
 def cmd_reconstruct(args):
+    # bad paths are refused before the case is read and the fit started
+    for given, option in ((args.out, "--out"), (args.report, "--report"), (args.history, "--history")):
+        if given is not None:
+            check_output(given, f"{option} {given}")
+    if args.telemetry is not None:
+        check_input_file(args.telemetry, "--telemetry")
+    from workbench.fit.results import attitude_history_csv
     from workbench.methods import method_of, reconstruct
     from workbench.viz.figures import write_report
 
@@ -179,12 +312,19 @@ def cmd_reconstruct(args):
     case = load_case(path)
     if args.telemetry is not None:
         case.telemetry_file = args.telemetry
-    if args.seed is not None:
-        case.de.seed = args.seed
     method = method_of(case)
+    apply_search_options(case, args, tumbler=method.attitude_frame == "inertial-sun")
     if args.report and method.attitude_frame == "inertial-sun":
-        raise InputError("--report is not available for the free-tumbler model "
+        raise InputError("not available for the free-tumbler model "
                          "([case].frame = \"inertial-sun\"); its result JSON (--out) holds the fit", "--report")
+    if args.out is not None:
+        out = args.out
+    elif path != Path(args.case):       # a sample by its name: never write into the bundled data
+        out = Path(f"{args.case}-result.json")
+    else:
+        out = case.base_dir / "result.json"
+    if args.out is None:
+        check_output(out, f"{out} (the default of --out)")
     cancel = threading.Event()
 
     def on_sigint(signum, frame):
@@ -201,27 +341,32 @@ def cmd_reconstruct(args):
     finally:
         signal.signal(signal.SIGINT, old)
         progress.done()
-    if args.out is not None:
-        out = args.out
-    elif path != Path(args.case):       # a sample by its name: never write into the bundled data
-        out = Path(f"{args.case}-result.json")
-    else:
-        out = case.base_dir / "result.json"
     write_json_atomic(out, result.to_json())
     print(format_result(result))
     print(f"wrote {out}")
+    if args.history:
+        write_text_atomic(args.history, attitude_history_csv(result))
+        print(f"wrote {args.history}")
     if args.report:
         write_report(result, args.report)
         print(f"wrote {args.report}")
     # interrupted by Ctrl-C: the best result so far is written, the status says so
-    return 130 if result.cancelled else 0
+    if result.cancelled:
+        return 130
+    if not result.floor_reached:
+        sys.stderr.write(f"workbench: the fit did not reach the noise floor (exit status {EXIT_ABOVE_FLOOR}); "
+                         f"the result is in {out}\n")
+        return EXIT_ABOVE_FLOOR
+    return 0
 
 
 # --------------------------------------------------------------------------
 # Monte Carlo campaigns (workbench.campaign)
 
 def _add_campaign_commands(sub):
-    m = sub.add_parser("montecarlo", help="a Monte Carlo campaign (simulate + fit N random initial states) on Dask")
+    m = sub.add_parser("montecarlo", help="a Monte Carlo campaign (simulate + fit N random initial states) on Dask",
+                       epilog=example("workbench montecarlo data/aist-like/montecarlo.toml --runs 4 "
+                                      "--out out/mc.parquet"))
     m.add_argument("case", type=Path, help=CASE_HELP)
     m.add_argument("--runs", type=int, required=True, help="number of runs (random initial states)")
     m.add_argument("--variants", nargs="+", default=None,
@@ -237,7 +382,8 @@ def _add_campaign_commands(sub):
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.set_defaults(func=cmd_montecarlo)
 
-    r = sub.add_parser("report", help="histograms and tables of a campaign's Parquet file")
+    r = sub.add_parser("report", help="histograms and tables of a campaign's Parquet file",
+                       epilog=example("workbench report out/mc.parquet --out out/mc-report"))
     r.add_argument("results", type=Path)
     r.add_argument("--out", type=Path, default=None, help="output folder (default: FILE_report beside the file)")
     r.set_defaults(func=cmd_report)
@@ -246,8 +392,8 @@ def _add_campaign_commands(sub):
                                      "of a long-running server",
                        usage="workbench serve [--address A] [--port P] "
                              "[--allow-websocket-origin HOST:PORT] [-- PANEL-SERVE-OPTIONS]",
-                       epilog="Options after -- go to panel serve unchanged, e.g. "
-                              "workbench serve --port 8080 -- --show")
+                       epilog="Options after -- go to panel serve unchanged.\n\n"
+                              + example("workbench serve --port 8080 -- --show"))
     v.add_argument("--address", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; 0.0.0.0 for every interface, "
                         "with --allow-websocket-origin)")
@@ -266,6 +412,7 @@ def cmd_montecarlo(args):
         raise InputError(f"must be >= 1, got {args.workers}", "--workers")
     if not (args.noise >= 0 and math.isfinite(args.noise)):
         raise InputError(f"must be a finite number >= 0, got {args.noise}", "--noise")
+    check_output(args.out, f"--out {args.out}")
     case = load_case(case_path(args.case))
     # SIGINT / SIGTERM stop the campaign cleanly: the runs in flight are
     # abandoned, the finished rows are already in the file (each written
@@ -298,6 +445,8 @@ def cmd_montecarlo(args):
 
 
 def cmd_report(args):
+    if args.out is not None:
+        check_output(args.out, f"--out {args.out}", folder=True)
     from workbench.campaign import format_comparison
     from workbench.viz.figures import campaign_report
 
@@ -340,6 +489,11 @@ def main(argv=None):
     if unknown:
         hint = " (options for panel serve go after --)" if args.command == "serve" else ""
         parser.error(f"unrecognized arguments: {' '.join(unknown)}{hint}")
+    if args.command is None:
+        # `workbench` alone: its usage and the list of commands, as argparse
+        # does for a missing argument (stderr, exit status 2)
+        parser.print_help(sys.stderr)
+        return 2
     if args.command == "serve":
         args.panel_args = passthrough
     try:

@@ -35,6 +35,7 @@ from workbench.app.jobs import BackgroundJob, log
 from workbench.app.session_file import SavedTelemetry, read_session, write_session
 from workbench.core.constellations import load_constellations
 from workbench.core.errors import InputError
+from workbench.fit.results import attitude_history_csv
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_to_dict, dump_case, load_case
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
@@ -521,7 +522,7 @@ class FitSession(BackgroundJob):
         return json.dumps(doc, indent=1, allow_nan=False) + "\n"
 
     def history_csv(self):
-        return self.result.history_frame().to_csv(index=False)
+        return attitude_history_csv(self.result)
 
     def case_toml(self):
         case = self.run_case or self.case

@@ -44,6 +44,16 @@ def jsonable(obj):
     return obj
 
 
+def attitude_history_csv(result):
+    """The attitude history CSV of a result (any method): its ``history_frame()``
+    as CSV text, one row per model time, no index column.
+
+    The one writer of this file: the app's *Attitude history CSV* download
+    and ``workbench reconstruct --history``.
+    """
+    return result.history_frame().to_csv(index=False)
+
+
 def insert_after(doc, key, items):
     """A copy of the dict ``doc`` with ``items`` placed right after ``key``."""
     out = {}

@@ -67,7 +67,7 @@ from workbench.io.case_keys import (
 
 __all__ = [
     # the reader and writer
-    "Case", "DESettings", "Parameter", "case_from_dict", "case_to_dict", "dump_case", "load_case",
+    "Case", "DESettings", "Parameter", "case_from_dict", "case_to_dict", "check_de", "dump_case", "load_case",
     # the case reader's names for the parameter table (workbench.core.parameters)
     "PARAMETERS", "PARAMETER_ORDER", "PERIODIC", "TUMBLER_PARAMETERS", "ParameterSpec",
     # the keys it accepts (workbench.io.case_keys)
@@ -606,6 +606,15 @@ def _read_parameters(rd, t, method):
     return params
 
 
+def check_de(de: DESettings, source: str | None = None) -> None:
+    """Refuse ``[de]`` settings outside their ranges: :class:`InputError` naming the key.
+
+    The one statement of the valid ranges, for settings made outside a case
+    file (the command line's options) as for those read from one.
+    """
+    _check_de(_Reader({}, source), de)
+
+
 def _check_de(rd, d):
     if d.population < 5:
         rd.fail("[de].population", f"population {d.population} is too small (at least 5)")
@@ -615,12 +624,14 @@ def _check_de(rd, d):
         rd.fail("[de].crossover", f"crossover must be in [0, 1], got {d.crossover}")
     if d.tol < 0:
         rd.fail("[de].tol", "must be >= 0")
-    if d.patience < 1 or d.max_generations < 1:
-        rd.fail("[de].patience", "patience and max_generations must be >= 1")
+    if d.patience < 1:
+        rd.fail("[de].patience", "must be >= 1")
+    if d.max_generations < 1:
+        rd.fail("[de].max_generations", "must be >= 1")
     if d.min_generations < 0:
         rd.fail("[de].min_generations", "must be >= 0")
     if d.restarts < 1:
-        rd.fail("[de].restarts", "must be >= 1")
+        rd.fail("[de].restarts", "must be >= 1 (it counts the DE runs, the first included)")
     if d.seed < 0:
         rd.fail("[de].seed", "must be >= 0")
     if d.strategy not in DE_STRATEGIES:

@@ -180,7 +180,7 @@ CASE_KEYS = {
         Key(n, _PARAMETER_TYPE, Text("by method, see below"), PARAMETERS[n].unit, PARAMETER_MEANINGS[n])
         for n in PARAMETERS),
     "de": (
-        Key("population", "integer >= 5", 140, "", "population size"),
+        Key("population", "integer >= 5", 140, "", "population size: members per generation (not per parameter)"),
         Key("F", "number in (0, 2]", 0.5, "", "mutation factor (strategy \"published\"; robust dithers it)"),
         Key("crossover", "number in [0, 1]", 0.9, "", "crossover probability"),
         Key("tol", "number >= 0", 0.001, "as J",
@@ -191,7 +191,9 @@ CASE_KEYS = {
         Key("polish", "boolean", True, "", "finish with a least-squares polish and its covariance"),
         Key("strategy", "string", "robust", "",
             "robust: current-to-best/1 with restarts and scans; published: rand/1/bin, one run", DE_STRATEGIES),
-        Key("restarts", "integer >= 1", 4, "", "DE runs at most (robust), until the noise floor is reached"),
+        Key("restarts", "integer >= 1", 4, "",
+            "DE runs at most, the first included (1: no restart); strategy robust, stopping at the first "
+            "run that reaches the noise floor"),
         Key("min_generations", "integer", 100, "", "generations before the stop rule applies (robust)"),
         Key("objective", "string", "auto", "",
             "what DE fits: the smoothed grid or the raw samples; auto: smoothed for published, raw for robust",
@@ -216,8 +218,9 @@ CASE_KEYS = {
         Key("arc_s", "number > 0", 180.0, "s", "arc length from the first sunlit span when window_s is not given"),
         Key("continuation_s", "list of numbers > 0", [30.0, 60.0, 110.0], "s",
             "head lengths of the arc continuation stages, then the whole arc"),
-        Key("restarts", "integer >= 1", 3, "", "DE restarts"),
-        Key("population", "integer >= 5", 60, "", "DE population size"),
+        Key("restarts", "integer >= 1", 3, "",
+            "DE runs at most, the first included (1: no restart), stopping when two agree"),
+        Key("population", "integer >= 5", 60, "", "DE population size: members per generation"),
         Key("max_generations", "integer >= 1", 200, "", "generations per stage at most"),
         Key("patience", "integer >= 1", 20, "", "generations of the stop rule"),
         Key("nadir_theta", _PARAMETER_TYPE, Text("bounds [0, 180]"), "deg",
