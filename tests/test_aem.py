@@ -63,7 +63,7 @@ def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("aem")
     case = _small_case_file(tmp)
     rc = main(["reconstruct", str(case), "--out", str(tmp / "r.json"), "--aem", str(tmp / "r.aem"), "--quiet"])
-    assert rc == 0
+    assert rc == 3          # five generations stay above the noise floor: exit 3, the files written all the same
     return {"dir": tmp, "case": case, "doc": json.loads((tmp / "r.json").read_text()), "aem": tmp / "r.aem"}
 
 
