@@ -78,3 +78,18 @@ def page(browser, panel_server):
     yield pg
     ctx.close()
     assert panel_server["proc"].poll() is None, "the server died"
+
+
+@pytest.fixture(scope="session")
+def tumbler_result():
+    """A small free-tumbler fit of the bundled BIRDS-3 case (one restart, population 20,
+    15 generations a stage: its quality is not what the tests that use it check)."""
+    import tomllib
+
+    from workbench.io.case import case_from_dict
+    from workbench.io.samples import sample_case
+    from workbench.methods import reconstruct
+    path = sample_case("birds-uguisu")
+    doc = tomllib.loads(path.read_text())
+    doc["tumbler"].update(population=20, restarts=1, max_generations=15)
+    return reconstruct(case_from_dict(doc, source=str(path), base_dir=path.parent))

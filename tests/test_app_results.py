@@ -20,6 +20,8 @@ import threading
 import time
 import tomllib
 from datetime import UTC, datetime
+from html import escape as html_escape
+from html import unescape as html_unescape
 from pathlib import Path
 
 import numpy as np
@@ -292,6 +294,79 @@ def test_tracked_counts_and_angles_are_on_separate_axes(results):
     assert angle.y_range_name == "angle" and count.y_range_name == "default"
     assert fn.yaxis[0].axis_label == "satellites tracked"
     assert [a.axis_label for a in fn.right if hasattr(a, "axis_label")] == ["angle, deg"]
+
+
+# --------------------------------------------------------------------------
+# the free tumbler: its result in the tab and in the HTML report
+
+
+def _residual_plot(plots):
+    """The residual figure among ``plots``, its points by legend label (the channel)."""
+    (res,) = [p for p in plots if p.title is not None and p.title.text == "residuals, measured - model"]
+    return {r.name: np.asarray(r.data_source.data["y"], float) for r in res.renderers}
+
+
+def _tumbler_truth(r):
+    """Measured - model at the arc's samples, per channel, from the result's own fit (its
+    ArcFit's samples and model), and the channels without a sample in the arc (dead)."""
+    f = r.fit
+    dead = [c for j, c in enumerate(f.columns) if not np.isfinite(f.y[:, j]).any()]
+    return {c: f.y[:, j] - f.model[:, j] for j, c in enumerate(f.columns)}, dead
+
+
+def test_the_tumbler_report_holds_its_residual_plot_read_back_from_the_html(tumbler_result, tmp_path):
+    import json as json_
+
+    from bokeh.document import Document
+
+    from workbench.viz.figures import NOT_FITTED, SUN_FRAME_NOTE, write_report
+    r = tumbler_result
+    path = tmp_path / "report.html"
+    write_report(r, path)
+    text = path.read_text()
+    # truth: the report's embedded document (HTML-escaped in its script tag, as Bokeh writes
+    # it) read back by Bokeh's own deserializer
+    (script,) = re.findall(r'<script type="application/json" id="[^"]*">\s*(.*?)\s*</script>', text, re.S)
+    (doc_json,) = json_.loads(html_unescape(script)).values()
+    plots = list(Document.from_json(doc_json).select({"type": Plot}))
+    drawn = _residual_plot(plots)
+    truth, dead = _tumbler_truth(r)
+    assert dead == ["Ipy"]          # UGUISU's +Y channel is dead (data/README.md)
+    assert set(drawn) == {c for c in truth if c not in dead} | {f"{c} ({NOT_FITTED})" for c in dead}
+    for c, want in truth.items():
+        if c in dead:
+            assert np.isnan(drawn[f"{c} ({NOT_FITTED})"]).all()      # no model, no residual
+        else:
+            np.testing.assert_allclose(drawn[c], want, rtol=0, atol=1e-12)
+    # one measured-vs-model figure per panel, the dead one says so; the header, the table and the frame
+    titles = [p.title.text for p in plots if p.title is not None]
+    assert sorted(t for t in titles if t.split(" ")[0] in r.fit.columns) == sorted(
+        c + (f" ({NOT_FITTED})" if c in dead else "") for c in r.fit.columns)
+    assert "continuation stage" in " ".join(titles)
+    divs = " ".join(d.text for d in Document.from_json(doc_json).select({"type": Div}))
+    assert html_escape(r.message) in divs and html_escape(SUN_FRAME_NOTE) in divs
+    for n in r.case.parameters:
+        assert f"<td>{n}</td>" in divs
+
+
+def test_the_tumbler_result_tab_draws_no_model_for_its_dead_channel(tumbler_result):
+    from workbench.viz.figures import NOT_FITTED
+    r = tumbler_result
+    tab = _tab(r)
+    figs = _figures(tab)
+    drawn = _residual_plot(figs)
+    truth, dead = _tumbler_truth(r)
+    for c, want in truth.items():
+        got = drawn[f"{c} ({NOT_FITTED})" if c in dead else c]
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    for f in figs:
+        if f.title is not None and f.title.text == f"{dead[0]} ({NOT_FITTED})":
+            model = [x for x in f.renderers if x.name == "model"][0]
+            assert np.isnan(np.asarray(model.data_source.data["y"], float)).all()
+            break
+    else:
+        pytest.fail("no figure of the dead channel")
+    assert any("rotation about the Sun line is not observable" in t for t in _texts(tab))
 
 
 def test_hover_tools_show_time_and_value_never_an_index_or_screen_position(results):

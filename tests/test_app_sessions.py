@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import panel as pn
 import pytest
+from bokeh.models import Plot
 from helpers import open_app, set_fit_widgets, shot
 
 from workbench.app import FitSession, ReconApp
@@ -301,25 +302,39 @@ def test_a_gnss_run_comes_back_with_its_axis_fit():
     np.testing.assert_allclose(ra.values[0], ro.values[0], rtol=0, atol=1e-9)
 
 
-def test_a_free_tumbler_run_keeps_its_numbers_and_says_its_plots_need_a_re_run():
+def test_a_free_tumbler_run_comes_back_with_its_model_currents_and_residuals():
     app = ReconApp(case_name="birds-uguisu")
     for k, v in {"w_population": 20, "w_max_gen": 20, "w_restarts": 1}.items():
         getattr(app, k).value = v
     _run(app)
     app.w_seed.value = 9
     _run(app)
-    other, _ = _saved_and_loaded(app, "birds.wbsession.json")
+    other, saved = _saved_and_loaded(app, "birds.wbsession.json")
     assert not other.alert.visible, other.alert.object
     tab = other.runs_tab
-    assert tab.runs_table.value["plots"].tolist() == ["need a re-run"] * 2
-    assert tab.w_show_a.disabled and tab.w_show_b.disabled and not tab.residual_pane.objects
-    assert "need a re-run" in tab.compare_note.object
-    # the parameters are compared from the saved numbers: those of the runs made here
-    made = compare_parameters(*app.runs_tab.history.runs)
-    again = compare_parameters(*tab.history.runs)
-    assert again.equals(made)
-    with pytest.raises(InputError, match="run it again"):
-        tab.show_run(1)
+    assert tab.runs_table.value["plots"].tolist() == ["yes"] * 2
+    for i in range(2):
+        o, r = app.runs_tab.history.runs[i].result, tab.history.runs[i].result
+        # the saved numbers, kept (truth: the file's JSON read with json)
+        for n, e in saved["runs"][i]["result"]["parameters"].items():
+            assert r.values[n] == pytest.approx(e["value"], rel=1e-12, abs=1e-15), n
+        assert r.history == saved["runs"][i]["result"]["history"]
+        # truth: the original run's model currents, attitude and residuals (the model is
+        # evaluated again at the saved joint estimate: the same numbers up to rounding)
+        np.testing.assert_allclose(r.fit.model, o.fit.model, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r.q, o.q, rtol=0, atol=1e-12)
+        assert r.fit.rms_a == pytest.approx(o.fit.rms_a, rel=1e-9)
+        ra, ro = residual_series(r), residual_series(o)
+        assert ra.channels == ro.channels
+        for va, vo in zip(ra.values, ro.values, strict=True):
+            np.testing.assert_allclose(va, vo, rtol=0, atol=1e-12)
+    # the parameters are compared as for the runs made here, and a run is shown again with its plots
+    assert compare_parameters(*tab.history.runs).equals(compare_parameters(*app.runs_tab.history.runs))
+    tab.show_run(1)
+    # run 1 had another seed than the settings shown: its result, marked as of other settings
+    assert other.result_tab.state == "stale"
+    assert any(f.name == "wb-residuals" for p in other.result_pane.select(pn.pane.Bokeh)
+               for f in p.object.select({"type": Plot}))
 
 
 # --------------------------------------------------------------------------

@@ -456,6 +456,37 @@ def test_legend_names_what_each_method_draws_in_the_colours_viser_was_sent(serve
             sc.remove()
 
 
+def test_tumbler_scene_is_the_sun_frame_sun_on_y_no_nadir_no_earth(server, tumbler_result):
+    # truth: docs/design.md section 7 (the Sun fixed on +Y_I; q the body relative to I)
+    # and the colours and nodes viser was sent
+    from workbench.core.frames import attitude_matrix
+    data = viz3d.SceneData.from_result(tumbler_result)
+    assert data.frame == "inertial-sun" and data.sun_frame
+    np.testing.assert_array_equal(data.sun_O, np.tile([0.0, 1.0, 0.0], (len(data.t), 1)))
+    np.testing.assert_array_equal(data.q, tumbler_result.q)
+    sc = viz3d.AttitudeScene(server.scene, data, root="/tumbler")
+    try:
+        h = sc.handles
+        assert "nadir" not in h and "earth" not in h and "orbital_axes" not in h
+        # the Sun arrow along +Y of the world (Sun) frame
+        pts = np.asarray(h["sun"].points).reshape(-1, 2, 3)[0]
+        np.testing.assert_allclose((pts[1] - pts[0]) / np.linalg.norm(pts[1] - pts[0]), [0, 1, 0], atol=1e-6)
+        # the body node is the fitted attitude: the Sun in body axes is A(q) Y_I
+        sc.set_time(data.t[3])
+        A = attitude_matrix(np.asarray(h["spacecraft"].wxyz, float))
+        np.testing.assert_allclose(A @ [0.0, 1.0, 0.0], attitude_matrix(data.q[3])[:, 1], atol=1e-6)
+        legend = {e.key: e for e in viz3d.legend_entries(data, "model")}
+        assert not {"nadir", "earth", "orbital_axes", "sun_eclipse"} & set(legend)
+        assert legend["sun_frame_axes"].colors == _rows(h["sun_frame_axes"].colors)
+        assert "not observable" in legend["sun_frame_axes"].label
+        assert legend["sun"].colors == _rows(h["sun"].colors)
+        assert "not observable" in viz3d.FRAME_CAPTIONS[data.frame]
+        # the dead channel (no data) stays grey and the legend says what grey is
+        assert tuple(h["panel_0"].color) == viz3d.NO_DATA_RGB and "panels_no_data" in legend
+    finally:
+        sc.remove()
+
+
 def test_connected_client_gets_viser_control_panel_minimised(server):
     # truth: the messages a client receives (decoded as viser's client does);
     # viser's CONTROL_PANEL_ID names its main control panel

@@ -182,9 +182,6 @@ def cmd_reconstruct(args):
     if args.seed is not None:
         case.de.seed = args.seed
     method = method_of(case)
-    if args.report and method.attitude_frame == "inertial-sun":
-        raise InputError("--report is not available for the free-tumbler model "
-                         "([case].frame = \"inertial-sun\"); its result JSON (--out) holds the fit", "--report")
     cancel = threading.Event()
 
     def on_sigint(signum, frame):

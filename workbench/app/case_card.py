@@ -15,6 +15,15 @@ def method_options():
     return {f"{m.letter} · {m.label}": m.name for m in REGISTERED.values() if m.attitude_frame == "orbital"}
 
 
+#: What the card asks for, by kind of case.
+METHOD_HELP = ("**Method**, then the **telemetry CSV** (S: a `time` column and one current column per panel, A; "
+               "G: a tracked-satellite log, columns `time` and `tracked`; a BIRDS-3 export: pick the case "
+               "`birds-uguisu`, the free tumbler, first):")
+TUMBLER_HELP = ("**Method {letter} · {label}**, chosen by the case's `frame = \"inertial-sun\"`. "
+                "Upload another **BIRDS-3 export** (`Time Stamp` and the panel currents in mA) to fit it "
+                "with this case's settings (the arc is `[telemetry].window_s` of the session).")
+
+
 class CaseCard(pn.viewable.Viewer):
     """The *1 · Load* card.
 
@@ -58,12 +67,13 @@ class CaseCard(pn.viewable.Viewer):
         self.w_toml_apply.on_click(
             lambda e: self.on_load(lambda: session.load_case_text(self.w_toml_text.value, "pasted TOML")))
         self.w_tle_apply.on_click(lambda e: self.on_load(lambda: session.apply_tle(self.w_tle_text.value)))
+        self.method_help = pn.pane.Markdown(METHOD_HELP, margin=(0, 10))
+        # the free tumbler is chosen by the case's frame: its method in words, no radio
+        self.tumbler_method = pn.pane.Markdown("", margin=(0, 10), visible=False)
         self._layout = pn.Card(
             self.w_case,
-            pn.pane.Markdown("**Method**, then the **telemetry CSV** (S: a `time` column and one current "
-                             "column per panel, A; G: a tracked-satellite log, columns `time` and `tracked`):",
-                             margin=(0, 10)),
-            self.w_method,
+            self.method_help,
+            self.w_method, self.tumbler_method,
             self.w_telemetry, self.telemetry_info,
             pn.Card(pn.pane.Markdown("**Case TOML file:**", margin=(0, 10)), self.w_toml_file,
                     self.w_toml_text, self.w_toml_apply, self.w_tle_text, self.w_tle_apply,
@@ -82,6 +92,13 @@ class CaseCard(pn.viewable.Viewer):
         """The session's method, and its bundled case in the picker (a case loaded another
         way, e.g. from a session file, may be one)."""
         self.w_method.value = session.case.method
+        method = session.method()
+        tumbler = method.attitude_frame != "orbital"
+        # the free tumbler: no method radio (its frame chooses it) and no orbit to paste
+        self.w_method.visible = self.method_help.visible = not tumbler
+        self.w_tle_text.visible = self.w_tle_apply.visible = not tumbler
+        self.tumbler_method.visible = tumbler
+        self.tumbler_method.object = TUMBLER_HELP.format(letter=method.letter, label=html.escape(method.label))
         name = Path(session.case.base_dir).name
         if name in self.w_case.options and self.w_case.value != name and \
                 Path(session.case.base_dir).resolve() == (Path(self.data_dir) / name).resolve():

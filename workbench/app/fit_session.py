@@ -58,6 +58,12 @@ def is_tumbler(case):
     return method_of(case).name == "tumbler"
 
 
+def looks_like_birds(data):
+    """Whether uploaded bytes start like a BIRDS-3 export (its ``Time Stamp`` column in the header)."""
+    head = bytes(data[:4096]).decode("utf-8", "replace").lstrip("\ufeff").splitlines()
+    return bool(head) and "time stamp" in head[0].lower()
+
+
 def _with_normals(case, telemetry):
     """A BIRDS session with the case's panel normals (the Panels table); other telemetry as is."""
     if getattr(telemetry, "normals_B", None) is None:
@@ -218,8 +224,12 @@ class FitSession(BackgroundJob):
         self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = bytes(data), filename, True
         try:
             self._parse_telemetry()
-        except InputError:
+        except InputError as e:
             self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = old
+            if self.case.telemetry_format != "birds" and looks_like_birds(data):
+                raise InputError(f"{e.message}; it looks like a BIRDS-3 export: pick the bundled case "
+                                 f"birds-uguisu (the free tumbler) first, then upload it", e.source,
+                                 e.where) from None
             raise
         self.problem = None
         self.forget_result()

@@ -6,7 +6,7 @@ import panel as pn
 from bokeh.models import ColumnDataSource
 
 from workbench.app.panes import best_html
-from workbench.viz.figures import convergence_figure, live_fit_data, live_fit_figure
+from workbench.viz.figures import CONVERGENCE_TITLES, convergence_figure, live_fit_data, live_fit_figure
 
 #: How a unit of J is written on the page.
 UNIT_TEXT = {"A^2": "A²"}
@@ -92,9 +92,7 @@ class LiveFitTab(pn.viewable.Viewer):
         """
         self.J_unit = method.J_unit
         unit = UNIT_TEXT.get(self.J_unit, self.J_unit)
-        self.conv_fig.title.text = ("convergence: J at the end of each continuation stage" if per_stage
-                                    else "convergence: best J per generation")
-        self.conv_fig.xaxis.axis_label = "stage" if per_stage else "generation"
+        self.conv_fig.title.text, self.conv_fig.xaxis.axis_label = CONVERGENCE_TITLES[bool(per_stage)]
         self.conv_fig.yaxis.axis_label = f"J, {unit}" if unit else "J"
         self._limit = max(int(max_generations), 1) * max(int(runs), 1)
         set_progress(self.bar, -1, self._limit)

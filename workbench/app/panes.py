@@ -36,20 +36,6 @@ def hide_legends(figs):
             setattr(f, side, [m for m in getattr(f, side) if not isinstance(m, Legend)])
 
 
-def panel_scales_html(panels):
-    """The free tumbler's per-panel scale factors and offsets (``to_json()["panels"]``)."""
-    def ma(v):
-        return "" if v is None else f"{1e3 * v:.1f}"
-    rows = "".join(
-        f"<tr><td>{html.escape(c)}</td><td style='text-align:right'>{ma(p.get('imax_a'))}</td>"
-        f"<td style='text-align:right'>{ma(p.get('sigma_imax_a'))}</td>"
-        f"<td style='text-align:right'>{ma(p.get('offset_a'))}</td><td>{'dead' if p.get('dead') else ''}</td></tr>"
-        for c, p in panels.items())
-    return ("<p style='margin-top:0'>Per-panel peak currents (scale factors, solved with each candidate) "
-            "and zero offsets, mA:</p><table style='border-collapse:collapse' border='1' cellpadding='4'>"
-            f"<tr><th>panel</th><th>imax</th><th>1-sigma</th><th>offset</th><th></th></tr>{rows}</table>")
-
-
 def best_html(best, names):
     """The current best candidate's free parameters ``names`` (case units)."""
     rows = []

@@ -12,16 +12,21 @@ import io
 import numpy as np
 import panel as pn
 
-from workbench.app.panes import FIG_KEY, grid, hide_legends, panel_scales_html, sky_grid
+from workbench.app.panes import FIG_KEY, grid, hide_legends, sky_grid
 from workbench.methods import method_of_result
+from workbench.methods.registry import TUMBLER
 from workbench.viz.figures import (
+    NOT_FITTED,
+    SUN_FRAME_NOTE,
     attitude_figures,
     convergence_figure,
     currents_figures,
     gnss_data_figures,
+    panel_scales_html,
     residual_figure,
     result_header_html,
     summary_html,
+    tumbler_figures,
 )
 
 #: What the tab shows before the first result.
@@ -104,25 +109,23 @@ class ResultTab(pn.viewable.Viewer):
         """Method S and the free tumbler: measured vs model per panel, residuals, attitude."""
         pr = getattr(r, "problem", None)
         cols = r.case.panel_columns
-        conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit)
+        tumbler = method_of_result(r) is TUMBLER
+        conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit, per_stage=tumbler)
         extra, key, frame = [], FIG_KEY, ""
-        if pr is not None:      # method S: the samples, their smoothed series on the model grid
+        if tumbler:             # its ArcFit: the arc's samples as read, the model at them
+            figs, res = tumbler_figures(r, width=340, height=240)
+            key = ("Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model; "
+                   f"a dead channel has no data and no model ({NOT_FITTED})")
+            frame = f"The attitude is that of the {SUN_FRAME_NOTE}."
+            extra = [pn.pane.HTML(panel_scales_html(r.to_json().get("panels", {})), width=420)]
+        else:                   # method S: the samples, their smoothed series on the model grid
             t_raw, y_raw, model_raw = pr.samples.t, pr.y_raw, r.model_raw
             figs = currents_figures(t_raw, y_raw, cols, t_grid=pr.arc.t, y_smooth=pr.y,
                                     t_model=r.t, y_model=r.model_grid, width=340, height=240)
-        else:                   # the free tumbler (its ArcFit): the arc's samples as read, the model at them
-            f = r.fit
-            t_raw, y_raw, model_raw = f.t, f.y, f.model
-            figs = currents_figures(t_raw, y_raw, cols, t_model=f.t, y_model=f.model, width=340, height=240)
-            key = "Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model"
-            frame = " (body relative to the Sun frame: the Sun on +Y, the rotation about it fixed, psi = 0)"
-            conv.title.text = "convergence: J at the end of each continuation stage"
-            conv.xaxis.axis_label = "stage"
-            extra = [pn.pane.HTML(panel_scales_html(r.to_json().get("panels", {})), width=420)]
-        for j, fig in enumerate(figs):
-            if not np.isfinite(y_raw[:, j]).any():
-                fig.title.text += " (no data)"
-        res = residual_figure(t_raw, y_raw - model_raw, cols)
+            for j, fig in enumerate(figs):
+                if not np.isfinite(y_raw[:, j]).any():
+                    fig.title.text += " (no data)"
+            res = residual_figure(t_raw, y_raw - model_raw, cols)
         res.name = "wb-residuals"       # found by name in the page (tests, scripts)
         fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         hide_legends(figs)
@@ -134,7 +137,8 @@ class ResultTab(pn.viewable.Viewer):
             pn.pane.Markdown(key, styles={"font-size": "12px"}),
             grid(figs),
             pn.pane.Bokeh(res),
-            pn.pane.Markdown(f"### Attitude history{frame}"),
+            pn.pane.Markdown("### Attitude history"),
+            *([pn.pane.Markdown(frame, styles={"font-size": "12px"})] if frame else []),
             pn.pane.Bokeh(fa), pn.pane.Bokeh(fw),
             pn.pane.Bokeh(conv),
         ]

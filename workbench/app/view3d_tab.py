@@ -20,6 +20,8 @@ from bokeh.models import Span
 
 from workbench.viz.scene import (
     CAMERA_PRESETS,
+    FRAME_CAPTIONS,
+    ORBITAL_PRESETS,
     SceneData,
     SessionView,
     has_panel_currents,
@@ -101,6 +103,9 @@ class View3DTab(pn.viewable.Viewer):
                                                description=f"camera: {label.lower()}")
                           for k, label in CAMERA_PRESETS.items()}
         self.legend = pn.pane.HTML("", sizing_mode="stretch_width")
+        # what the scene's world frame is (the free tumbler's has no orbit)
+        self.caption = pn.pane.Markdown("", margin=(0, 10), sizing_mode="stretch_width",
+                                        styles={"font-size": "13px"})
         self.time_info = pn.pane.Markdown(NO_SCENE, margin=(0, 10))
         # viser lays itself out for phones below 576 px: keep the scene wider
         self.view_frame = pn.pane.HTML("<p>The 3-D view starts with the served app.</p>",
@@ -121,7 +126,8 @@ class View3DTab(pn.viewable.Viewer):
             pn.Row(self.w_back, self.w_play, self.w_forward, self.w_time, self.w_speed,
                    sizing_mode="stretch_width"),
             # the legend beside the scene, or below it if the page is too narrow: never over it
-            self.time_info, pn.FlexBox(self.view_frame, side, flex_wrap="wrap", sizing_mode="stretch_width"),
+            self.time_info, self.caption,
+            pn.FlexBox(self.view_frame, side, flex_wrap="wrap", sizing_mode="stretch_width"),
             sizing_mode="stretch_width")
 
     def __panel__(self):
@@ -169,11 +175,16 @@ class View3DTab(pn.viewable.Viewer):
         self.w_time.param.update(value=0, end=1)
         self._enable(False)
         self.legend.object = ""
+        self.caption.object = ""
         self.time_info.object = reason
 
     def _enable(self, on):
         for w in (self.w_time, self.w_back, self.w_play, self.w_forward, *self.w_cameras.values()):
             w.disabled = not on
+        sun_frame = on and self.data is not None and self.data.sun_frame
+        for k in ORBITAL_PRESETS:       # nothing to look at without an orbit
+            self.w_cameras[k].disabled = not on or sun_frame
+        self.caption.object = FRAME_CAPTIONS[self.data.frame] if on and self.data is not None else ""
         currents = on and self.data is not None and has_panel_currents(self.data)
         self.w_source3d.visible = self.source_label.visible = currents
 

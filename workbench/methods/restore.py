@@ -7,10 +7,11 @@ builds the problem again from the run's case and telemetry and evaluates the
 model once at the saved estimate; every number the fit reported (sigmas,
 correlation, J, chi-square, the verdict and its message) is kept as saved.
 
-Methods S and G can be restored this way. The free tumbler cannot: its
-result carries the per-panel scales and offsets solved inside every
-candidate evaluation of its own search, so :func:`restorable` is False for
-it and a saved run of it keeps its numbers only.
+Methods S and G are restored this way, and so is the free tumbler: its
+result JSON keeps the whole joint vector of its polish (``joint_free``:
+the nonlinear parameters, the nuisance terms and the per-panel scales and
+offsets solved inside its search), at which its model is evaluated once on
+the run's arc (:func:`workbench.methods.tumbler.arc_fit_at`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from workbench.methods.gnss import GnssResult, build_gnss_problem
 from workbench.methods.registry import method_of
 from workbench.methods.solar import SolarResult
 from workbench.methods.solar import build_problem as build_solar_problem
+from workbench.methods.tumbler import StageReport, arc_fit_at, build_tumbler_problem, joint_names, tumbler_result
 
 
 class _Doc:
@@ -177,8 +179,53 @@ def _restore_gnss(case, telemetry, d):
         misclassified=d.number("misclassified_fraction"))
 
 
+def _tumbler_value(d, name):
+    """The saved value (SI) of one entry of the free tumbler's joint vector."""
+    for prefix, key in (("imax_", "imax_a"), ("offset_", "offset_a")):
+        if name.startswith(prefix):
+            col = name[len(prefix):]
+            panel = d.get("panels").get(col) if isinstance(d.get("panels"), dict) else None
+            if not isinstance(panel, dict) or key not in panel:
+                d.fail(f"panels.{col}.{key}", "missing")
+            return d.number(f"panels.{col}.{key}", panel[key])
+    nuisance = d.get("nuisance")
+    if isinstance(nuisance, dict) and nuisance.get(name) is not None:
+        return d.number(f"nuisance.{name}", nuisance[name])
+    e = d.get("parameters").get(name) if isinstance(d.get("parameters"), dict) else None
+    if not isinstance(e, dict) or "value" not in e:
+        d.fail(f"parameters.{name}", "missing (or without its value)")
+    return d.number(f"parameters.{name}.value", e["value"])
+
+
+def _restore_tumbler(case, telemetry, d):
+    session, problem = build_tumbler_problem(case, telemetry)
+    names = d.listing("joint_free")
+    if names != joint_names(problem):
+        d.fail("joint_free", f"the saved joint parameters ({', '.join(map(str, names)) or 'none'}) are not those "
+                             f"of the run's case ({', '.join(joint_names(problem))})")
+    v = np.array([_tumbler_value(d, n) for n in names], dtype=float)
+    if not np.all(np.isfinite(v)):
+        d.fail("joint_free", "a saved estimate is not a finite number")
+    sig = d.get("joint_sigma")
+    if not isinstance(sig, dict):
+        d.fail("joint_sigma", "expected a table of sigmas")
+    if any(n not in sig for n in names):
+        d.fail(f"joint_sigma.{next(n for n in names if n not in sig)}", "missing")
+    # null: the writer's NaN (no sigma)
+    sigma = [math.nan if sig[n] is None else d.number(f"joint_sigma.{n}", sig[n]) for n in names]
+    stages = []
+    for i, st in enumerate(d.listing("stages")):
+        sd = _Doc(st, d.source, f"{d.where}.stages[{i}]")
+        stages.append(StageReport(head_s=sd.number("head_s"), restart=sd.integer("restart"),
+                                  generations=sd.integer("generations"), J=sd.number("J"), rms_a=sd.number("rms_a")))
+    fit = arc_fit_at(problem, v, sigma, None, stages, d.number("wall_s"))
+    fit.evaluations = d.integer("evaluations")
+    return tumbler_result(case, session, problem, fit, wall_s=d.number("wall_s"), cancelled=d.flag("cancelled"),
+                          message=d.text("message"), history=_history(d))
+
+
 #: Method name -> ``restore(case, telemetry, doc)``; a method not listed keeps its saved numbers only.
-RESTORERS = {"solar": _restore_solar, "gnss": _restore_gnss}
+RESTORERS = {"solar": _restore_solar, "gnss": _restore_gnss, "tumbler": _restore_tumbler}
 
 
 def restorable(case):
@@ -202,7 +249,7 @@ def restore_result(case, telemetry, doc, source="result JSON", where="result"):
 
     Returns
     -------
-    SolarResult or GnssResult
+    SolarResult, GnssResult or TumblerResult
         With the saved sigmas, correlation, J, chi-square, verdict, message
         and history; the motion and the model from the saved estimate.
 

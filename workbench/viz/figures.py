@@ -143,21 +143,87 @@ def residual_figure(t_raw, residuals, columns, width=860, height=240, stretch=Tr
     return f
 
 
-def convergence_figure(history=None, width=860, height=260, source=None, J_unit="A^2", stretch=True):
+#: The convergence plot's title and x axis: per DE generation, or (the free tumbler) per continuation stage.
+CONVERGENCE_TITLES = {False: ("convergence: best J per generation", "generation"),
+                      True: ("convergence: J at the end of each continuation stage", "stage")}
+
+
+#: What a free-tumbler plot of a channel without data says (UGUISU's +Y panel is dead).
+NOT_FITTED = "dead channel: not fitted"
+#: The free tumbler's attitude frame, in words (``docs/design.md``, section 7).
+SUN_FRAME_NOTE = ("body relative to the Sun frame: the Sun on +Y, fixed in inertial space over the arc; "
+                  "the rotation about the Sun line is not observable and is fixed at psi = 0")
+
+
+def tumbler_currents(result):
+    """A free-tumbler fit's arc as its plots show it: ``(t, y, model, no_data)``.
+
+    ``t`` (m,) s from the arc start; ``y`` (m, k) the samples as read, A
+    (NaN where missing: a dead channel is NaN throughout); ``model`` the
+    fitted currents at the samples, NaN for a channel without data (its
+    scale is not fitted, so the model there would only be its zero offset);
+    ``no_data`` (k,) those channels.
+    """
+    f = result.fit
+    y = np.asarray(f.y, dtype=float)
+    no_data = ~np.isfinite(y).any(axis=0)
+    return np.asarray(f.t, dtype=float), y, np.where(no_data, np.nan, np.asarray(f.model, float)), no_data
+
+
+def tumbler_figures(result, width=420, height=220, stretch=True):
+    """Measured vs model currents per panel and the residuals of a free-tumbler result.
+
+    A channel without data (:func:`tumbler_currents`) says
+    :data:`NOT_FITTED` in its title and in the residual legend, and draws
+    neither a model nor residuals.
+
+    Returns
+    -------
+    (list of figures, residual figure)
+    """
+    t, y, model, no_data = tumbler_currents(result)
+    cols = list(result.fit.columns)
+    figs = currents_figures(t, y, cols, t_model=t, y_model=model, width=width, height=height, stretch=stretch)
+    labels = []
+    for f, c, missing in zip(figs, cols, no_data, strict=True):
+        if missing:
+            f.title.text += f" ({NOT_FITTED})"
+        labels.append(f"{c} ({NOT_FITTED})" if missing else c)
+    return figs, residual_figure(t, y - model, labels, stretch=stretch)
+
+
+def panel_scales_html(panels):
+    """The free tumbler's per-panel scale factors and offsets (``to_json()["panels"]``)."""
+    def ma(v):
+        return "" if v is None or not math.isfinite(v) else f"{1e3 * v:.1f}"
+    rows = "".join(
+        f"<tr><td>{html.escape(c)}</td><td style='text-align:right'>{ma(p.get('imax_a'))}</td>"
+        f"<td style='text-align:right'>{ma(p.get('sigma_imax_a'))}</td>"
+        f"<td style='text-align:right'>{ma(p.get('offset_a'))}</td><td>{'dead' if p.get('dead') else ''}</td></tr>"
+        for c, p in panels.items())
+    return ("<p style='margin-top:0'>Per-panel peak currents (scale factors, solved with each candidate) "
+            "and zero offsets, mA:</p><table style='border-collapse:collapse' border='1' cellpadding='4'>"
+            f"<tr><th>panel</th><th>imax</th><th>1-sigma</th><th>offset</th><th></th></tr>{rows}</table>")
+
+
+def convergence_figure(history=None, width=860, height=260, source=None, J_unit="A^2", stretch=True,
+                       per_stage=False):
     """Best J per generation on a log scale (like the published Fig. 6).
 
     ``J_unit`` labels the axis (the method's ``Method.J_unit``; ``""`` for
-    a dimensionless J).
+    a dimensionless J). ``per_stage``: one point per continuation stage
+    (the free tumbler's history).
     """
     if source is None:
         g = [h[0] for h in history or []]
         j = [h[1] for h in history or []]
         source = ColumnDataSource({"generation": g, "J": j})
-    f = _figure(width, height, stretch, y_axis_type="log", title="convergence: best J per generation",
-                x_axis_label="generation", y_axis_label=_j_label(J_unit), tools=TOOLS)
+    title, x_label = CONVERGENCE_TITLES[bool(per_stage)]
+    f = _figure(width, height, stretch, y_axis_type="log", title=title,
+                x_axis_label=x_label, y_axis_label=_j_label(J_unit), tools=TOOLS)
     f.line("generation", "J", source=source, line_width=2)
     unit = J_unit.replace("^2", "²")
-    f.add_tools(HoverTool(tooltips=[("generation", "@generation"),
+    f.add_tools(HoverTool(tooltips=[(x_label, "@generation"),
                                     ("best J", "@J{%0.5g}" + (f" {unit}" if unit else ""))],
                           formatters={"@J": "printf"}, mode="vline"))
     return f
@@ -386,13 +452,20 @@ def _quality_words(result):
 
 def result_layout(result, started_utc=None):
     """Everything about a result in one Bokeh layout (it stretches with the page)."""
-    pr = result.problem
     m = method_of_result(result)
-    conv = convergence_figure(result.history, J_unit=m.J_unit)
+    conv = convergence_figure(result.history, J_unit=m.J_unit, per_stage=m is TUMBLER)
     fa, fw = attitude_figures(result.t, result.q, result.omega_B)
     head = Div(text=f"<h1>Attitude reconstruction ({html.escape(m.label)}): {html.escape(result.case.name)}</h1>"
                     + result_header_html(result, started_utc), sizing_mode="stretch_width")
     table = Div(text=summary_html(result), sizing_mode="stretch_width")
+    if m is TUMBLER:
+        figs, res = tumbler_figures(result)
+        panels = Div(text=panel_scales_html(result.to_json()["panels"]), sizing_mode="stretch_width")
+        frame = Div(text=f"<h2>Attitude history</h2><p>{html.escape(SUN_FRAME_NOTE)}.</p>",
+                    sizing_mode="stretch_width")
+        return column(head, table, panels, gridplot(figs, ncols=2, sizing_mode="stretch_width"), res, conv,
+                      frame, fa, fw, sizing_mode="stretch_width")
+    pr = result.problem
     if m is GNSS:
         sky, (fc, fn) = gnss_data_figures(pr, result=result)
         return column(head, table, fc, fn, gridplot(sky, ncols=4), conv, fa, fw, sizing_mode="stretch_width")

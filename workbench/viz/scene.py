@@ -15,10 +15,12 @@ spacecraft is ``/spacecraft``):
 ``{root}/spacecraft/axes``      body axes, arrows coloured :data:`AXIS_RGB`
                                 (red X_b, green Y_b, blue Z_b)
 ``{root}/orbital_axes``         orbital-frame axes, fixed, the paler
-                                :data:`ORBITAL_AXIS_RGB`
+                                :data:`ORBITAL_AXIS_RGB` (the free tumbler:
+                                ``{root}/sun_frame_axes``, its Sun frame's)
 ``{root}/sun``                  arrow along ``sun_O`` at the cursor time
                                 (yellow when sunlit, grey in eclipse)
-``{root}/nadir``                arrow along nadir ``(-1, 0, 0)``
+``{root}/nadir``                arrow along nadir ``(-1, 0, 0)`` (not in the
+                                free tumbler's Sun frame, nor the Earth)
 ``{root}/trail``                line segments through the body-axis tips over
                                 the last :data:`TRAIL_S` s (fading with age)
 ``{root}/earth``                the Earth, a smooth shaded sphere toward nadir
@@ -31,6 +33,14 @@ spacecraft is ``/spacecraft``):
                                 cursor, green tracked, grey not tracked
 ``{root}/gnss_los_hidden``      method G: those hidden behind the Earth (red)
 ==============================  ===============================================
+
+The free tumbler (``frame = "inertial-sun"``, :attr:`SceneData.frame`) has
+no orbit: its world frame is the Sun frame I of ``docs/design.md``,
+section 7 (the Sun fixed on ``+Y_I``; the rotation about the Sun line is
+not observable, fixed by ``psi = 0``). Its scene draws the Sun-frame axes
+(``{root}/sun_frame_axes``, the orbital axes' colours) and the Sun on
+``+Y`` instead of the orbital axes, and no nadir and no Earth, which would
+claim an orientation the fit does not have.
 
 Rotation convention: :func:`workbench.core.frames.attitude_matrix` gives ``A(q)``
 with ``v_B = A v_O``, so the body axes in O are the rows of ``A`` and the
@@ -59,10 +69,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.core.constants import R_EARTH_MEAN
-from workbench.core.frames import attitude_matrix, quaternion_from_matrix, quaternion_normalize
+from workbench.core.frames import attitude_matrix, quaternion_normalize
 from workbench.io.atomic import write_text_atomic
 from workbench.methods.registry import GNSS, TUMBLER, method_of, method_of_result
-from workbench.methods.tumbler import SUN_I, nadir_direction
+from workbench.methods.tumbler import SUN_I
 
 #: viridis (matplotlib's table, as in Bokeh's Viridis256) at entries 0, 16, ..., 240, 255
 _VIRIDIS_AT = np.array(list(range(0, 256, 16)) + [255], float) / 255.0
@@ -214,6 +224,14 @@ class SceneData:
     los_O: np.ndarray = None
     los_tracked: np.ndarray = None
     los_usable: np.ndarray = None
+    #: the world frame: ``"orbital"`` (O) or ``"inertial-sun"`` (the free
+    #: tumbler's Sun frame; no nadir, no Earth)
+    frame: str = "orbital"
+
+    @property
+    def sun_frame(self):
+        """Whether the world frame is the free tumbler's Sun frame (no orbit: no nadir, no Earth)."""
+        return self.frame == TUMBLER.attitude_frame
 
     @classmethod
     def from_result(cls, result):
@@ -239,30 +257,23 @@ def scene_data_from_tumbler(result):
     """A free-tumbler result (:class:`~workbench.methods.tumbler.TumblerResult`) as
     :class:`SceneData`, at the sample times.
 
-    The scene's frame is I turned so that the fitted albedo nadir
-    (``nadir_theta``, ``nadir_az``, fixed in I over the arc) is ``-X``,
-    where the scene draws the Earth, with the Sun in the X-Y plane; with
-    the albedo term off (no nadir) it is I itself (Sun on ``+Y``). The
-    Sun is fixed, the arc sunlit; panels without data stay grey.
+    The world frame is the Sun frame I itself (``frame = "inertial-sun"``):
+    the Sun fixed on ``+Y``, the attitude known up to a rotation about it
+    (fixed by ``psi = 0``). The albedo nadir the fit used is a nuisance
+    direction, not an orbit: it is not drawn. The arc is sunlit; panels
+    without data stay grey.
     """
     f = result.fit
-    zenith = -nadir_direction(f.values["nadir_theta"], f.values["nadir_az"])
-    y = SUN_I - float(SUN_I @ zenith) * zenith
-    rot = np.eye(3)                     # rows: the scene's axes in I
-    if result.settings.albedo and np.linalg.norm(y) > 1e-6:
-        y = y / np.linalg.norm(y)
-        rot = np.array([zenith, y, np.cross(zenith, y)])
-    q = quaternion_from_matrix(attitude_matrix(f.q) @ rot.T)     # v_B = A(q) rot^T v_scene
     n = len(f.t)
     seen = np.isfinite(f.y).any(axis=0)
     model = np.where(seen, f.model, np.nan)
     imax = np.array([f.values[f"imax_{c}"] for c in f.columns], dtype=float)
     imax = np.where(np.isfinite(imax) & (imax > 0), imax, 0.0)
-    return SceneData(t=np.asarray(f.t, float), q=q, sun_O=np.tile(rot @ SUN_I, (n, 1)),
+    return SceneData(t=np.asarray(f.t, float), q=np.asarray(f.q, float), sun_O=np.tile(SUN_I, (n, 1)),
                      r_norm=np.full(n, R_EARTH_MEAN + result.settings.altitude_m), illum=np.ones(n),
                      panels=np.asarray(result.session.normals_B, float),
                      imax_a=imax if imax.max() > 0 else np.full(len(imax), 0.5),
-                     model=model, measured=np.asarray(f.y, float))
+                     model=model, measured=np.asarray(f.y, float), frame=TUMBLER.attitude_frame)
 
 
 def scene_data_from_problem(problem, q, model):
@@ -381,13 +392,31 @@ def _rgb(c):
     return tuple(int(round(float(v))) for v in c)
 
 
+#: The legend's words for the free tumbler's world axes: only the Sun line is a real direction.
+SUN_FRAME_AXES_LABEL = ("Sun-frame axes x, y (toward the Sun), z: the rotation about the Sun line is not "
+                        "observable (fixed at psi = 0), so x and z are a convention, no Earth or orbit "
+                        "direction")
+#: What the world frame of a scene is, for a caption beside it (by :attr:`SceneData.frame`).
+FRAME_CAPTIONS = {
+    "orbital": "Orbital frame: x zenith, y along track, z orbit normal.",
+    "inertial-sun": ("Sun frame of the free tumbler: the Sun fixed on +y over the arc. The rotation about the "
+                     "Sun line is not observable (the currents see only the Sun in body axes), so the scene "
+                     "shows one of the attitudes that fit equally well, turned about the Sun line; it has no "
+                     "orbit, so neither nadir nor the Earth is drawn."),
+}
+#: The camera presets that need an orbit (nadir and the Earth): not for the Sun frame.
+ORBITAL_PRESETS = ("nadir", "earth")
+
+
 def legend_entries(data, source="model"):
     """What a scene of ``data`` draws, with the colours it draws them in.
 
     Only what this scene draws: the eclipse colour of the Sun arrow if the
     arc has an eclipse, the antenna and the lines of sight for method G
     (whose panels have no currents), the panels' colour scale (``source``
-    current, 0 to the largest ``imax``) otherwise.
+    current, 0 to the largest ``imax``) otherwise; for the free tumbler's
+    Sun frame the Sun-frame axes, saying that the rotation about the Sun
+    line is not observable, and no nadir or Earth.
 
     Parameters
     ----------
@@ -402,16 +431,21 @@ def legend_entries(data, source="model"):
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     illum = np.asarray(data.illum, float)
     out = []
-    if (illum > 0.5).any():
-        out.append(LegendEntry("sun", "Sun direction", (SUNLIT_RGB,)))
-    if (illum <= 0.5).any():
-        out.append(LegendEntry("sun_eclipse", "Sun direction, in eclipse", (ECLIPSE_RGB,)))
-    out += [LegendEntry("nadir", "nadir (toward the Earth's centre)", (NADIR_RGB,)),
-            LegendEntry("earth", "Earth, at its apparent size from the orbit", (EARTH_RGB,)),
-            LegendEntry("body_axes", "body axes x, y, z", tuple(_rgb(c) for c in AXIS_RGB)),
-            LegendEntry("orbital_axes", "orbital axes: zenith, along track, orbit normal",
-                        tuple(_rgb(c) for c in ORBITAL_AXIS_RGB)),
-            LegendEntry("trail", f"trail of the body-axis tips, last {TRAIL_S / 60:.0f} min (fading)",
+    if data.sun_frame:
+        out += [LegendEntry("sun", "Sun direction: +Y of the Sun frame, fixed over the arc", (SUNLIT_RGB,)),
+                LegendEntry("body_axes", "body axes x, y, z", tuple(_rgb(c) for c in AXIS_RGB)),
+                LegendEntry("sun_frame_axes", SUN_FRAME_AXES_LABEL, tuple(_rgb(c) for c in ORBITAL_AXIS_RGB))]
+    else:
+        if (illum > 0.5).any():
+            out.append(LegendEntry("sun", "Sun direction", (SUNLIT_RGB,)))
+        if (illum <= 0.5).any():
+            out.append(LegendEntry("sun_eclipse", "Sun direction, in eclipse", (ECLIPSE_RGB,)))
+        out += [LegendEntry("nadir", "nadir (toward the Earth's centre)", (NADIR_RGB,)),
+                LegendEntry("earth", "Earth, at its apparent size from the orbit", (EARTH_RGB,)),
+                LegendEntry("body_axes", "body axes x, y, z", tuple(_rgb(c) for c in AXIS_RGB)),
+                LegendEntry("orbital_axes", "orbital axes: zenith, along track, orbit normal",
+                            tuple(_rgb(c) for c in ORBITAL_AXIS_RGB))]
+    out += [LegendEntry("trail", f"trail of the body-axis tips, last {TRAIL_S / 60:.0f} min (fading)",
                         tuple(_rgb(c + (255.0 - c) * TRAIL_FADE * 0.5) for c in AXIS_RGB)),
             LegendEntry("bus", "bus", (BUS_RGB,))]
     if has_panel_currents(data):
@@ -536,9 +570,9 @@ class AttitudeScene:
             # an explicit root, so that remove() leaves nothing behind
             h["root"] = sc.add_frame(self.root, show_axes=False)
         # axes as arrows, not viser frames, so that their colours are this module's
-        h["orbital_axes"] = sc.add_arrows(self.name("orbital_axes"), _axis_arrows(2.0),
-                                          ORBITAL_AXIS_RGB.astype(np.uint8), shaft_radius=0.012,
-                                          head_radius=0.04, head_length=0.1)
+        world = "sun_frame_axes" if d.sun_frame else "orbital_axes"
+        h[world] = sc.add_arrows(self.name(world), _axis_arrows(2.0), ORBITAL_AXIS_RGB.astype(np.uint8),
+                                 shaft_radius=0.012, head_radius=0.04, head_length=0.1)
         h["spacecraft"] = sc.add_frame(self.name("spacecraft"), show_axes=False)
         h["bus"] = sc.add_box(self.name("spacecraft/bus"), color=BUS_RGB, dimensions=(BUS_SIZE,) * 3)
         h["body_axes"] = sc.add_arrows(self.name("spacecraft/axes"), _axis_arrows(1.2 * BUS_SIZE),
@@ -553,12 +587,13 @@ class AttitudeScene:
                 self.name(f"spacecraft/panel_{i}"), color=NO_DATA_RGB,
                 dimensions=(PLATE_FRACTION * BUS_SIZE, PLATE_FRACTION * BUS_SIZE, PLATE_THICKNESS),
                 wxyz=quaternion_z_to(n), position=n * (depth + 0.5 * PLATE_THICKNESS + 1e-3))
-        h["nadir"] = sc.add_arrows(self.name("nadir"), np.array([[[0, 0, 0], [-1.6, 0, 0]]], float),
-                                   NADIR_RGB, shaft_radius=0.03, head_radius=0.07, head_length=0.15)
-        D, rho = earth_geometry(d.r_norm[0])
-        h["earth"] = sc.add_icosphere(self.name("earth"), radius=rho, color=EARTH_RGB,
-                                      subdivisions=EARTH_DETAIL, position=(-D, 0.0, 0.0),
-                                      cast_shadow=False, receive_shadow=False)
+        if not d.sun_frame:     # the Sun frame has no orbit: no nadir, no Earth
+            h["nadir"] = sc.add_arrows(self.name("nadir"), np.array([[[0, 0, 0], [-1.6, 0, 0]]], float),
+                                       NADIR_RGB, shaft_radius=0.03, head_radius=0.07, head_length=0.15)
+            D, rho = earth_geometry(d.r_norm[0])
+            h["earth"] = sc.add_icosphere(self.name("earth"), radius=rho, color=EARTH_RGB,
+                                          subdivisions=EARTH_DETAIL, position=(-D, 0.0, 0.0),
+                                          cast_shadow=False, receive_shadow=False)
         self._sun_key = None
         self.trail_points = np.zeros((0, 2, 3))
         self._los_key = None
@@ -659,9 +694,10 @@ class AttitudeScene:
             sun = _lerp_rows(d.t, d.sun_O, t_s)
             sun = sun / np.linalg.norm(sun)
             self._draw_sun(sun, float(_lerp_rows(d.t, d.illum, t_s)) > 0.5)
-            D, rho = earth_geometry(float(_lerp_rows(d.t, d.r_norm, t_s)))
-            self.handles["earth"].position = (-D, 0.0, 0.0)
-            self.handles["earth"].radius = rho
+            if "earth" in self.handles:
+                D, rho = earth_geometry(float(_lerp_rows(d.t, d.r_norm, t_s)))
+                self.handles["earth"].position = (-D, 0.0, 0.0)
+                self.handles["earth"].radius = rho
             self._draw_trail(self.t_s)
             if d.los_t is not None:
                 self._draw_los(t_s)
@@ -875,8 +911,8 @@ class SessionView:
 
     def _copy(self):
         d = self.data
-        return SceneData(**{k: None if getattr(d, k) is None else np.array(getattr(d, k))
-                            for k in d.__dataclass_fields__})
+        return SceneData(**{k: np.array(v) if isinstance(v, np.ndarray) else v
+                            for k, v in ((k, getattr(d, k)) for k in d.__dataclass_fields__)})
 
     def set_data(self, data):
         """Show a result (or :class:`SceneData`) in every client of the session."""
@@ -915,7 +951,7 @@ class SessionView:
         poses: dict = {}
         with self._lock:
             d = self.data
-            if d is None:
+            if d is None or (d.sun_frame and preset in ORBITAL_PRESETS):    # no nadir, no Earth to look at
                 return poses
             sun = _lerp_rows(d.t, d.sun_O, self.t_s)
             r = float(_lerp_rows(d.t, d.r_norm, self.t_s))

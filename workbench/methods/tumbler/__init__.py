@@ -69,7 +69,7 @@ The names below are re-exported here: import them from
 :mod:`workbench.methods.tumbler`.
 """
 
-from workbench.methods.tumbler.arcfit import ArcFit, fit_arc
+from workbench.methods.tumbler.arcfit import ArcFit, arc_fit_at, fit_arc
 from workbench.methods.tumbler.compare import (
     attitude_error_deg,
     invariants,
@@ -92,9 +92,15 @@ from workbench.methods.tumbler.model import (
     tumbler_histories,
     water_fill,
 )
-from workbench.methods.tumbler.polish import joint_names, joint_residuals, polish_fit, robust_covariance
+from workbench.methods.tumbler.polish import joint_names, joint_residuals, polish_fit, robust_covariance, unpack_joint
 from workbench.methods.tumbler.problem import ArcProblem
-from workbench.methods.tumbler.result import TumblerResult, model_parameters, quantisation_sigma, reconstruct_tumbler
+from workbench.methods.tumbler.result import (
+    TumblerResult,
+    model_parameters,
+    quantisation_sigma,
+    reconstruct_tumbler,
+    tumbler_result,
+)
 from workbench.methods.tumbler.search import StageReport, continuation_heads, run_de_stage, search
 from workbench.methods.tumbler.session import (
     Session,
@@ -115,12 +121,12 @@ from workbench.methods.tumbler.settings import (
 
 __all__ = [
     "NONLINEAR", "NONLINEAR_ORDER", "OFF_VALUES", "SUN_I", "ArcFit", "ArcProblem", "Session",
-    "StageReport", "TumblerResult", "TumblerSettings", "arc_problem", "attitude_error_deg",
+    "StageReport", "TumblerResult", "TumblerSettings", "arc_fit_at", "arc_problem", "attitude_error_deg",
     "attitude_from_sun_angles", "build_tumbler_problem", "continuation_heads", "default_settings",
     "fit_arc", "invariants", "joint_names", "joint_residuals", "mirror_axes", "mirror_twin",
     "model_parameters", "nadir_direction", "overlap_agreement", "panel_bases", "polish_fit",
     "prepare_session", "quantisation_sigma", "rates_at", "read_case_telemetry", "reconstruct_tumbler",
     "robust_covariance", "robust_rho", "run_de_stage", "search", "session_arcs", "settings_from_case",
     "solve_linear", "solve_share", "sun_direction_error_deg", "torque_free_compatibility",
-    "torque_free_environment", "tumbler_histories", "water_fill",
+    "torque_free_environment", "tumbler_histories", "tumbler_result", "unpack_joint", "water_fill",
 ]

@@ -88,9 +88,24 @@ def fit_arc(problem, continuation=True, cancel=None, on_stage=None):
     s = problem.settings
     x, J, log = search(problem, cancel=cancel, continuation=continuation, on_stage=on_stage)
     v, jac, res = polish_fit(problem, x)
-    names = joint_names(problem)
     cov, corr = robust_covariance(jac, res, s.f_scale_a, s.loss, len(v))
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return arc_fit_at(problem, v, sig, corr, log, time.perf_counter() - t0)
+
+
+def arc_fit_at(problem, v, sigma, correlation, stages, wall_s):
+    """The :class:`ArcFit` of ``problem`` at the joint vector ``v`` (no search).
+
+    The model, the attitude and the residual statistics are evaluated at
+    ``v`` (the names of :func:`~workbench.methods.tumbler.polish.joint_names`);
+    ``sigma`` (one per entry of ``v``), ``correlation``, the search's
+    ``stages`` and ``wall_s`` are reported as given. :func:`fit_arc` ends
+    here after its polish; a saved fit is shown again through it
+    (:mod:`workbench.methods.restore`).
+    """
+    s = problem.settings
+    v = np.asarray(v, dtype=float)
+    names = joint_names(problem)
     X, im, of = unpack_joint(problem, v[None])
     cur, _, _ = problem.model(X, linear=(im, of))
     P = problem.full(X)
@@ -107,11 +122,11 @@ def fit_arc(problem, continuation=True, cancel=None, on_stage=None):
         values[f"offset_{c}"] = float(of[0, j]) if seen[j] else math.nan
     r = (cur[0] - problem.y)[problem.valid]
     inl = np.abs(r) <= 3 * s.f_scale_a
-    return ArcFit(names=names, v=v, sigma={nm: float(x_) for nm, x_ in zip(names, sig, strict=True)}, values=values,
-                  t=problem.t, t0_s=problem.t0_s, q=q[0], omega_B=w[0], model=cur[0], y=problem.y,
+    return ArcFit(names=names, v=v, sigma={nm: float(x_) for nm, x_ in zip(names, sigma, strict=True)},
+                  values=values, t=problem.t, t0_s=problem.t0_s, q=q[0], omega_B=w[0], model=cur[0], y=problem.y,
                   columns=list(problem.columns),
                   rms_a=float(np.sqrt(np.mean(r ** 2))),
                   rms_inliers_a=float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else math.nan,
                   J=float(robust_rho(r, s.f_scale_a, s.loss).sum()), n_points=int(r.size),
-                  evaluations=problem.evaluations, wall_s=time.perf_counter() - t0, stages=log,
-                  correlation=corr)
+                  evaluations=problem.evaluations, wall_s=wall_s, stages=stages,
+                  correlation=correlation)

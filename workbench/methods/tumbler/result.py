@@ -276,12 +276,6 @@ def reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None):
                                    stage=f"head {rep.head_s:.0f} s"))
 
     fit = fit_arc(problem, cancel=cancel, on_stage=stage)
-    settings = problem.settings
-    rc = _result_case(case, settings)
-    values = {n: 0.0 for n in rc.parameters}
-    for n in ("wx", "wy", "wz", "alpha", "phi", "lambda", "mu", "A"):
-        values[n] = fit.values[n]
-    sigma = {n: fit.sigma.get(n, math.nan) for n in rc.parameters if not rc.parameters[n].fixed}
     msg = (f"free tumbler: RMS {1e3 * fit.rms_a:.1f} mA over {fit.n_points} samples "
            f"({1e3 * fit.rms_inliers_a:.1f} mA within 3 f_scale); the rotation about the Sun line is fixed (psi = 0)")
     live = session.normals_B[problem.valid.any(axis=0)]
@@ -291,6 +285,23 @@ def reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None):
                 "exactly as well")
     if cancel.is_set():
         msg = "cancelled: the best solution so far is reported"
-    return TumblerResult(case=rc, fit=fit, session=session, settings=settings, values=values,
-                         sigma=sigma, names=[n for n in sigma], wall_s=time.perf_counter() - t_start,
-                         cancelled=cancel.is_set(), message=msg, history=history)
+    return tumbler_result(case, session, problem, fit, wall_s=time.perf_counter() - t_start,
+                          cancelled=cancel.is_set(), message=msg, history=history)
+
+
+def tumbler_result(case, session, problem, fit, wall_s, cancelled=False, message="", history=()):
+    """The :class:`TumblerResult` of a fit ``fit`` (:class:`ArcFit`) of ``case``'s arc ``problem``.
+
+    The parameters are reported by the names of ``docs/formats.md``
+    (:func:`model_parameters`; ``psi``, ``p`` and ``k_a`` 0); what the
+    fit does not carry (wall time, whether it was cancelled, its message
+    and per-stage history) is given.
+    """
+    rc = _result_case(case, problem.settings)
+    values = {n: 0.0 for n in rc.parameters}
+    for n in ("wx", "wy", "wz", "alpha", "phi", "lambda", "mu", "A"):
+        values[n] = fit.values[n]
+    sigma = {n: fit.sigma.get(n, math.nan) for n in rc.parameters if not rc.parameters[n].fixed}
+    return TumblerResult(case=rc, fit=fit, session=session, settings=problem.settings, values=values,
+                         sigma=sigma, names=list(sigma), wall_s=float(wall_s), cancelled=bool(cancelled),
+                         message=message, history=[list(h) for h in history])
