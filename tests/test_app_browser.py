@@ -305,3 +305,57 @@ def test_gnss_demo_in_the_browser_switch_sky_plot_and_fit(page):
     wait_text(page, re.compile(r"Finished after"), timeout=300)
     wait_text(page, "Antenna axis: per-epoch estimates vs the fitted motion", timeout=60)
     shot(page, "gnss_02_result")
+
+
+def test_birds_sample_fits_to_the_end_and_shows_its_result_residuals_and_sun_frame_scene(page):
+    # the free tumbler on real BIRDS-3 telemetry: pick the bundled case, run a small fit to its
+    # end, then its Result tab (header, per-panel scales, the residual plot with the dead channel
+    # named) and its 3-D view in the Sun frame (no nadir or Earth presets, the caption saying
+    # what cannot be seen). Truth for the dead channel: data/README.md (UGUISU's +Y panel).
+    page.get_by_label("Bundled case", exact=True).select_option("birds-uguisu")
+    wait_text(page, re.compile(r"Method T · free tumbler"), timeout=60)
+    wait_text(page, "The session as read; shaded: the arc the fit sees", timeout=60)
+    assert not page.get_by_text("Orbit TLE").first.is_visible()
+    open_card(page, "3 · Fit settings")
+    for label, value in {"Population": 20, "Max generations": 15, "Restarts": 1}.items():
+        type_number(page, label, value)
+    open_card(page, "3 · Fit settings")
+    page.get_by_role("button", name="▶ Run fit").click()
+    wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=300)
+    wait_text(page, "Per-panel peak currents", timeout=90)
+    wait_text(page, re.compile(r"free tumbler: RMS [\d.]+ mA over \d+ samples"), timeout=60)
+    # the residual plot, drawn, one series per panel: the dead one named, with no points
+    page.wait_for_function("(n) => { for (const d of Bokeh.documents) { const m = d.get_model_by_name(n);"
+                           " if (m) { const v = Bokeh.index.find_one(m);"
+                           " if (v && v.el.getBoundingClientRect().width > 0) return true; } }"
+                           " return false; }", arg="wb-residuals", timeout=90000)
+    series = page.evaluate("""() => { for (const d of Bokeh.documents) { const m = d.get_model_by_name('wb-residuals');
+        if (m) return m.renderers.map(r => [r.name, Array.from(r.data_source.data.y).filter(Number.isFinite).length]); }
+        return null; }""")
+    counts = dict(series)
+    assert set(counts) == {"Ipy (dead channel: not fitted)", "Ipx", "Imz", "Imx", "Ipz"}
+    assert counts["Ipy (dead channel: not fitted)"] == 0 and min(counts[c] for c in ("Ipx", "Imz", "Imx", "Ipz")) > 0
+    # the convergence plot has one point per continuation stage (each stage one J)
+    stages = page.evaluate("""() => { for (const d of Bokeh.documents) {
+        const m = d.get_model_by_name('wb-convergence'); if (m) return m.data.generation.length; }
+        return -1; }""")
+    assert stages >= 4        # heads of 30, 60 and 110 s and the whole arc
+    shot(page, "tumbler_result_1280")
+    page.mouse.move(900, 500)
+    page.mouse.wheel(0, 900)
+    time.sleep(1.0)           # let the scroll settle for the picture
+    shot(page, "tumbler_result_plots_1280")
+    page.get_by_role("tab", name="3-D view").click()
+    wait_text(page, "Sun frame of the free tumbler", timeout=60)
+    wait_text(page, re.compile(r"rotation about the Sun line is not observable"), timeout=60)
+    assert page.get_by_role("button", name="Nadir view").is_disabled()
+    assert page.get_by_role("button", name="Whole Earth").is_disabled()
+    assert page.get_by_role("button", name="Sun view").is_enabled()
+    assert page.get_by_text(re.compile(r"^nadir \(toward")).count() == 0
+    page.get_by_role("button", name="Sun view").click()
+    page.get_by_text("Sun frame of the free tumbler").first.scroll_into_view_if_needed()
+    time.sleep(2.0)           # the scene draws in its iframe: let it settle for the picture
+    shot(page, "tumbler_3d_1280")
+    page.get_by_text("Legend", exact=True).first.scroll_into_view_if_needed()
+    time.sleep(1.0)
+    shot(page, "tumbler_3d_legend_1280")

@@ -100,10 +100,10 @@ class ResultTab(pn.viewable.Viewer):
         self.result_pane.objects = [pn.pane.Markdown(html.escape(reason))]
         self._set_state("empty")
 
-    def _table(self, r, extra=()):
+    def _table(self, r):
         return [pn.pane.Markdown("### Estimated parameters (case-file units; hover a name for its meaning)"),
                 pn.Row(pn.pane.HTML(summary_html(r), min_width=420, sizing_mode="stretch_width",
-                                    max_width=1100), *extra, sizing_mode="stretch_width")]
+                                    max_width=1100), sizing_mode="stretch_width")]
 
     def _show_currents(self, r, with_time, head):
         """Method S and the free tumbler: measured vs model per panel, residuals, attitude."""
@@ -117,7 +117,8 @@ class ResultTab(pn.viewable.Viewer):
             key = ("Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model; "
                    f"a dead channel has no data and no model ({NOT_FITTED})")
             frame = f"The attitude is that of the {SUN_FRAME_NOTE}."
-            extra = [pn.pane.HTML(panel_scales_html(r.to_json().get("panels", {})), width=420)]
+            # below the parameter table: beside it, both are wider than the tab at 1280 px
+            extra = [pn.pane.HTML(panel_scales_html(r.to_json().get("panels", {})), sizing_mode="stretch_width")]
         else:                   # method S: the samples, their smoothed series on the model grid
             t_raw, y_raw, model_raw = pr.samples.t, pr.y_raw, r.model_raw
             figs = currents_figures(t_raw, y_raw, cols, t_grid=pr.arc.t, y_smooth=pr.y,
@@ -132,7 +133,7 @@ class ResultTab(pn.viewable.Viewer):
         if with_time is not None:
             with_time(list(figs) + [res, fa, fw])
         self.result_pane.objects = [
-            head, *self._table(r, extra),
+            head, *self._table(r), *extra,
             pn.pane.Markdown("### Measured vs model currents per panel"),
             pn.pane.Markdown(key, styles={"font-size": "12px"}),
             grid(figs),
