@@ -346,9 +346,6 @@ def cmd_reconstruct(args):
         case.telemetry_file = args.telemetry
     method = method_of(case)
     apply_search_options(case, args, tumbler=method.attitude_frame == "inertial-sun")
-    if args.report and method.attitude_frame == "inertial-sun":
-        raise InputError("not available for the free-tumbler model "
-                         "([case].frame = \"inertial-sun\"); its result JSON (--out) holds the fit", "--report")
     if args.out is not None:
         out = args.out
     elif path != Path(args.case):       # a sample by its name: never write into the bundled data

@@ -13,16 +13,21 @@ import re
 import numpy as np
 import panel as pn
 
-from workbench.app.panes import FIG_KEY, grid, hide_legends, panel_scales_html, sky_grid
+from workbench.app.panes import FIG_KEY, grid, hide_legends, sky_grid
 from workbench.methods import method_of_result
+from workbench.methods.registry import TUMBLER
 from workbench.viz.figures import (
+    NOT_FITTED,
+    SUN_FRAME_NOTE,
     attitude_figures,
     convergence_figure,
     currents_figures,
     gnss_data_figures,
+    panel_scales_html,
     residual_figure,
     result_header_html,
     summary_html,
+    tumbler_figures,
 )
 
 #: What the tab shows before the first result.
@@ -109,46 +114,46 @@ class ResultTab(pn.viewable.Viewer):
         self.result_pane.objects = [pn.pane.Markdown(html.escape(reason))]
         self._set_state("empty")
 
-    def _table(self, r, extra=()):
+    def _table(self, r):
         return [pn.pane.Markdown("### Estimated parameters (case-file units; hover a name for its meaning)"),
                 pn.Row(pn.pane.HTML(summary_html(r), min_width=420, sizing_mode="stretch_width",
-                                    max_width=1100), *extra, sizing_mode="stretch_width")]
+                                    max_width=1100), sizing_mode="stretch_width")]
 
     def _show_currents(self, r, with_time, head):
         """Method S and the free tumbler: measured vs model per panel, residuals, attitude."""
         pr = getattr(r, "problem", None)
         cols = r.case.panel_columns
-        conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit)
+        tumbler = method_of_result(r) is TUMBLER
+        conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit, per_stage=tumbler)
         extra, key, frame = [], FIG_KEY, ""
-        if pr is not None:      # method S: the samples, their smoothed series on the model grid
+        if tumbler:             # its ArcFit: the arc's samples as read, the model at them
+            figs, res = tumbler_figures(r, width=340, height=240)
+            key = ("Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model; "
+                   f"a dead channel has no data and no model ({NOT_FITTED})")
+            frame = f"The attitude is that of the {SUN_FRAME_NOTE}."
+            # below the parameter table: beside it, both are wider than the tab at 1280 px
+            extra = [pn.pane.HTML(panel_scales_html(r.to_json().get("panels", {})), sizing_mode="stretch_width")]
+        else:                   # method S: the samples, their smoothed series on the model grid
             t_raw, y_raw, model_raw = pr.samples.t, pr.y_raw, r.model_raw
             figs = currents_figures(t_raw, y_raw, cols, t_grid=pr.arc.t, y_smooth=pr.y,
                                     t_model=r.t, y_model=r.model_grid, width=340, height=240)
-        else:                   # the free tumbler (its ArcFit): the arc's samples as read, the model at them
-            f = r.fit
-            t_raw, y_raw, model_raw = f.t, f.y, f.model
-            figs = currents_figures(t_raw, y_raw, cols, t_model=f.t, y_model=f.model, width=340, height=240)
-            key = "Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model"
-            frame = " (body relative to the Sun frame: the Sun on +Y, the rotation about it fixed, psi = 0)"
-            conv.title.text = "convergence: J at the end of each continuation stage"
-            conv.xaxis.axis_label = "stage"
-            extra = [pn.pane.HTML(panel_scales_html(r.to_json().get("panels", {})), width=420)]
-        for j, fig in enumerate(figs):
-            if not np.isfinite(y_raw[:, j]).any():
-                fig.title.text += " (no data)"
-        res = residual_figure(t_raw, y_raw - model_raw, cols)
+            for j, fig in enumerate(figs):
+                if not np.isfinite(y_raw[:, j]).any():
+                    fig.title.text += " (no data)"
+            res = residual_figure(t_raw, y_raw - model_raw, cols)
         res.name = "wb-residuals"       # found by name in the page (tests, scripts)
         fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         hide_legends(figs)
         if with_time is not None:
             with_time(list(figs) + [res, fa, fw])
         self.result_pane.objects = [
-            head, *self._table(r, extra),
+            head, *self._table(r), *extra,
             pn.pane.Markdown("### Measured vs model currents per panel"),
             pn.pane.Markdown(key, styles={"font-size": "12px"}),
             grid(figs),
             pn.pane.Bokeh(res),
-            pn.pane.Markdown(f"### Attitude history{frame}"),
+            pn.pane.Markdown("### Attitude history"),
+            *([pn.pane.Markdown(frame, styles={"font-size": "12px"})] if frame else []),
             pn.pane.Bokeh(fa), pn.pane.Bokeh(fw),
             pn.pane.Bokeh(conv),
         ]
