@@ -13,4 +13,5 @@ if [ ! -x /usr/bin/chromium ]; then
     echo "chromium is missing and apt-get is not available: browser tests will fail" >&2
   fi
 fi
-exec .venv/bin/python -m pytest --full "$@"
+# the slowest tests in the log, to keep the whole run within its budget
+exec .venv/bin/python -m pytest --full --durations=30 "$@"

@@ -158,6 +158,11 @@ def open_app(pg, url):
     pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=60000)
 
 
+def active_tab(pg, name):
+    """Wait until the page's active tab is ``name`` (a generous deadline: a loaded machine)."""
+    pg.locator(".bk-tab.bk-active", has_text=name).first.wait_for(timeout=120000)
+
+
 def shot(pg, name):
     """A screenshot of the page as ``test-artifacts/app_NAME.png``."""
     ARTIFACTS.mkdir(exist_ok=True)

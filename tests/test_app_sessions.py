@@ -26,7 +26,7 @@ import numpy as np
 import panel as pn
 import pytest
 from bokeh.models import Plot
-from helpers import open_app, set_fit_widgets, shot
+from helpers import active_tab, open_app, set_fit_widgets, shot
 
 from workbench.app import FitSession, ReconApp
 from workbench.app.run_history import (
@@ -349,11 +349,6 @@ FAST = {"Population": 20, "Max generations": 15, "Min generations": 0, "Toleranc
 
 def wait_text(pg, pattern, timeout=120):
     pg.get_by_text(pattern).first.wait_for(timeout=timeout * 1000)
-
-
-def active_tab(pg, name):
-    """Wait until the page's active tab is ``name``."""
-    pg.locator(".bk-tab.bk-active", has_text=name).first.wait_for(timeout=120000)
 
 
 def fast_settings(pg, seed):

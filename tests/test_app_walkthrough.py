@@ -26,7 +26,7 @@ import re
 import time
 
 import pytest
-from helpers import app_page
+from helpers import active_tab, app_page
 from test_app_browser import (
     fast_settings,
     open_card,
@@ -65,9 +65,15 @@ def every_tab_at_1280_and_1920(page):
                 h = Math.max(h, e.scrollHeight);
         }
         return h; }"""
+    tabs_height = """() => {
+        function* walk(r) {
+            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
+        for (const e of walk(document))
+            if (String(e.className).includes('bk-panel-models-tabs-Tabs')) return e.getBoundingClientRect().height;
+        return -1; }"""
     for width, height in ((1280, 800), (1920, 1080)):
         page.set_viewport_size({"width": width, "height": height})
-        heights = {}
+        heights, own = {}, {}
         for i, name in enumerate(TABS):
             page.get_by_role("tab", name=name).click()
             time.sleep(1.5)       # let the layout settle for the picture
@@ -76,8 +82,11 @@ def every_tab_at_1280_and_1920(page):
             overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
             assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
             heights[name] = page.evaluate(main_height)
-        # for the log: Panel's tabs all take the tallest tab's height
-        print(f"main area's height per tab at {width} px: {heights}")
+            own[name] = round(page.evaluate(tabs_height))
+        print(f"main area's height per tab at {width} px: {heights}; the tabs' own: {own}")
+        # each tab as tall as its content, not as the tallest one (Bokeh's stacked tabs would
+        # give them all one height)
+        assert min(own.values()) < 0.8 * max(own.values()), own
 
     page.set_viewport_size({"width": 1280, "height": 800})
 
@@ -164,6 +173,7 @@ def test_every_tab_fits_the_window_then_a_method_g_view_has_no_method_s_control_
     run_button(page).click()
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
     wait_text(page, re.compile(r"Last run .*Finished"), timeout=60)
+    active_tab(page, "Result")      # the page's own last step of a run (a tab clicked before is undone)
     every_tab_at_1280_and_1920(page)
     page.get_by_role("tab", name="Data").click()
     page.get_by_label("Bundled case", exact=True).select_option("gnss-demo")

@@ -16,7 +16,7 @@ import numpy as np
 import panel as pn
 import pytest
 import viser  # noqa: E402
-from helpers import free_port
+from helpers import active_tab, free_port
 from scipy.spatial.transform import Rotation, Slerp
 from viser.transforms import SO3  # noqa: E402
 
@@ -714,7 +714,10 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
                 box.press("Enter")
             pa.get_by_role("button", name="▶ Run fit").click()
             pa.get_by_text("See the Result tab").first.wait_for(timeout=120000)
+            # the page brings up the Result tab after that line: a click before would be undone
+            active_tab(pa, "Result")
             pa.get_by_text("3-D view", exact=True).first.click()
+            active_tab(pa, "3-D view")
             pa.get_by_text(TIME_LINE).first.wait_for(timeout=60000)   # the player knows the arc
             # the legend, never over the scene (below it at 1280 px: viser needs 576 px or more)
             legend = pa.locator(".legend3d").first

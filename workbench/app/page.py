@@ -73,6 +73,17 @@ WIDGETS = {
 }
 
 
+#: Each tab as tall as its own content. Bokeh stacks every tab in one grid
+#: cell and hides the inactive ones with ``visibility: hidden``, so the cell
+#: would be as tall as the tallest tab: the hidden ones are taken out of the
+#: flow instead (kept at their own size, so a plot or the 3-D view need no new
+#: layout when shown) and clipped at the tabs' edge.
+TABS_CSS = """
+:host { position: relative; overflow: clip; }
+:host > [style*="visibility: hidden"] { position: absolute; top: 0; left: 0; right: 0; }
+"""
+
+
 class ReconApp(pn.viewable.Viewer):
     """The app of one browser session (build one per session)."""
 
@@ -149,7 +160,7 @@ class ReconApp(pn.viewable.Viewer):
         self.tabs = pn.Tabs(("Data", self.data_tab), ("Fit (live)", self.fit_tab), ("Result", self.result_tab),
                             ("3-D view", self.view3d), ("Campaign", self.campaign), ("Runs", self.runs_tab),
                             ("Help", self.help_tab), dynamic=False,
-                            sizing_mode="stretch_width")
+                            sizing_mode="stretch_width", stylesheets=[TABS_CSS])
         # scrolls itself, so a tab switch can also scroll back to the top
         self.main = pn.Column(self.tabs, sizing_mode="stretch_both", scroll=True)
 
