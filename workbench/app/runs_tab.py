@@ -23,6 +23,7 @@ from workbench.app.session_file import FILENAME
 from workbench.core.errors import InputError
 from workbench.io.case import dump_case
 from workbench.methods import method_of
+from workbench.viz.figures import format_number, format_ratio
 
 #: Run A and run B in the overlays (colour-blind-safe blue and orange).
 COLORS = ("#0072b2", "#e69f00")
@@ -33,9 +34,11 @@ COLORS = ("#0072b2", "#e69f00")
 TABLE_CONFIG = {"renderVertical": "basic"}
 
 
-def _cell(v):
-    """A number of the comparison table as text (blank when there is none)."""
-    return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.6g}"
+def _cell(v, unit=""):
+    """A number of the comparison table as text, formatted as in the Result tab (blank when there is none)."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    return format_number(v, angle=unit == "deg")
 
 
 def overlay_figures(ra, rb, label_a, label_b, width=420, height=210):
@@ -196,8 +199,9 @@ class RunsTab(pn.viewable.Viewer):
             return
         table = compare_parameters(a, b)
         shown = table.copy()
-        for c in COMPARISON_COLUMNS[2:]:
-            shown[c] = [_cell(v) for v in table[c]]
+        for c in COMPARISON_COLUMNS[2:-1]:
+            shown[c] = [_cell(v, u) for v, u in zip(table[c], table["unit"], strict=True)]
+        shown[COMPARISON_COLUMNS[-1]] = [format_ratio(v) for v in table[COMPARISON_COLUMNS[-1]]]
         self.compare_table.value = shown
         same, why = comparable(a, b)
         head = (f"**A** = {html.escape(a.label)}; **B** = {html.escape(b.label)}. Estimates and 1-sigma in the "

@@ -321,13 +321,19 @@ SIGMA_HEADING = {"stopped": "1-sigma (stopped run: not a converged fit)",
                  "finished": "1-sigma"}
 
 
-def _num(v, angle):
-    """One format per kind of number: fixed decimals for angles, 4 significant digits otherwise."""
+def format_number(v, angle):
+    """One format per kind of number: fixed decimals for angles, 4 significant digits otherwise
+    (blank for none, ``n/a`` when not finite)."""
     if v is None:
         return ""
     if not math.isfinite(v):
         return "n/a"
     return f"{v:.3f}" if angle else f"{v:.4g}"
+
+
+def format_ratio(v):
+    """A ratio in sigmas (error / sigma), signed, two decimals (blank for none)."""
+    return "" if v is None or not math.isfinite(v) else f"{v:+.2f}"
 
 
 def parameter_table_html(result):
@@ -353,13 +359,13 @@ def parameter_table_html(result):
     body = []
     for r in rows:
         a = r.is_angle
-        sig = "fixed" if r.sigma is None else _num(r.sigma, a)
-        cells = [f"<td>{html.escape(r.name)}</td>", f"<td {num.format('')}>{_num(r.estimate, a)}</td>",
+        sig = "fixed" if r.sigma is None else format_number(r.sigma, a)
+        cells = [f"<td>{html.escape(r.name)}</td>", f"<td {num.format('')}>{format_number(r.estimate, a)}</td>",
                  f"<td {num.format(grey)}>{sig}</td>"]
         if with_truth:
-            ratio = "" if r.ratio is None else f"{r.ratio:+.2f}"
-            cells += [f"<td {num.format('')}>{_num(r.truth, a)}</td>",
-                      f"<td {num.format('')}>{_num(r.error, a)}</td>",
+            ratio = format_ratio(r.ratio)
+            cells += [f"<td {num.format('')}>{format_number(r.truth, a)}</td>",
+                      f"<td {num.format('')}>{format_number(r.error, a)}</td>",
                       f"<td {num.format(grey)}>{ratio}</td>"]
         cells.append(f"<td>{html.escape(r.unit)}</td>")
         body.append(f"<tr title='{html.escape(r.meaning, quote=True)}' style='cursor:help'>{''.join(cells)}</tr>")
