@@ -65,6 +65,17 @@ def every_tab_at_1280_and_1920(page):
                 h = Math.max(h, e.scrollHeight);
         }
         return h; }"""
+    # the main area scrolls itself: none of its content may be wider than it
+    main_overflow = """() => {
+        function* walk(r) {
+            for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
+        let w = 0;
+        for (const e of walk(document)) {
+            const y = getComputedStyle(e).overflowY;
+            if ((y === 'auto' || y === 'scroll') && e.getBoundingClientRect().width > 600)
+                w = Math.max(w, e.scrollWidth - e.clientWidth);
+        }
+        return w; }"""
     tabs_height = """() => {
         function* walk(r) {
             for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
@@ -81,6 +92,8 @@ def every_tab_at_1280_and_1920(page):
             # the page fits the window's width: no horizontal scrolling in any tab
             overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
             assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
+            inside = page.evaluate(main_overflow)
+            assert inside <= 1, f"{name} at {width} px: content {inside} px wider than the main area"
             heights[name] = page.evaluate(main_height)
             own[name] = round(page.evaluate(tabs_height))
         print(f"main area's height per tab at {width} px: {heights}; the tabs' own: {own}")

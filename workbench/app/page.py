@@ -77,9 +77,10 @@ WIDGETS = {
 #: cell and hides the inactive ones with ``visibility: hidden``, so the cell
 #: would be as tall as the tallest tab: the hidden ones are taken out of the
 #: flow instead (kept at their own size, so a plot or the 3-D view need no new
-#: layout when shown) and clipped at the tabs' edge.
+#: layout when shown) and clipped at the tabs' bottom edge (a tab wider than
+#: the window still scrolls sideways).
 TABS_CSS = """
-:host { position: relative; overflow: clip; }
+:host { position: relative; overflow-y: clip; }
 :host > [style*="visibility: hidden"] { position: absolute; top: 0; left: 0; right: 0; }
 """
 

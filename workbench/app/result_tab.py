@@ -68,7 +68,9 @@ class ResultTab(pn.viewable.Viewer):
                                                  color="success", width=260, disabled=True)
         self._downloads = {"json": self.w_dl_json, "csv": self.w_dl_csv, "aem": self.w_dl_aem,
                            "toml": self.w_dl_toml}
-        self._layout = pn.Column(self.banner, pn.Row(*self._downloads.values()), self.result_pane,
+        # wraps: four buttons do not fit beside each other in a 1280 px window
+        self._layout = pn.Column(self.banner, pn.FlexBox(*self._downloads.values(), flex_wrap="wrap"),
+                                 self.result_pane,
                                  sizing_mode="stretch_width")
 
     def __panel__(self):
