@@ -472,7 +472,54 @@ def test_direct_likelihood_fit_on_the_sample_case(demo_results):
     print(f"direct visibility likelihood: attitude {att:.2f} deg, rate {rate:.4f} deg/s "
           f"(two-step: {att2:.2f} deg, {rate2:.4f} deg/s)")
     assert rate < 0.3 and att < 15.0
-    assert r.to_json()["gnss_objective"] == "visibility"
+    doc = r.to_json()
+    assert doc["gnss_objective"] == "visibility"
+    # the likelihood's own sandwich covariance (docs/design.md, section 9), finite for every free parameter
+    assert doc["sigma_method"].startswith("Huber-White sandwich")
+    assert all(doc["parameters"][n]["sigma"] > 0 for n in r.names)
+    assert two.to_json()["sigma_method"].startswith("Newey-West sandwich")
+
+
+def test_reported_sigmas_cover_the_spread_over_noise_draws():
+    # Truth: the scatter of two-step estimates over independent draws of the
+    # sample case's truth. The per-epoch axis errors are set by the
+    # constellation geometry in view, so a draw is a start epoch uniform over
+    # a day (same truth in the orbital frame) with its own loss of lock; each
+    # log is polished from the truth (the local estimator whose covariance is
+    # reported). With honest sigmas sum_draws (error / sigma)^2 is chi-square
+    # with 20 dof per parameter; its 99.9 % interval must hold it. (Per
+    # parameter, not the Mahalanobis distance: the correlation matrix has
+    # eigenvalues near 1e-4 whose narrow, curved valley the linear covariance
+    # does not follow; docs/validation.md. benchmarks/sigma_honesty.py runs 200.)
+    import datetime
+
+    from scipy.stats import chi2
+
+    from workbench.core.frames import wrap_angle
+    from workbench.fit.polish import polish
+    from workbench.methods import build_gnss_problem
+    from workbench.simulation import simulate_gnss
+    base = load_case(DEMO)
+    draws, z2 = 20, []
+    for i in range(draws):
+        rng = np.random.default_rng([41, i])
+        case = base.replace(start=base.start + datetime.timedelta(seconds=float(rng.uniform(0.0, 86400.0))))
+        pr = build_gnss_problem(case, simulate_gnss(case, seed=i).log())
+        x0 = pr.pmap.vector(case.truth)
+        x, jac, res = polish(pr, x0, on="raw", max_nfev=40)
+        cov, _ = pr.estimate_covariance(x, jac, res)
+        e = x - x0
+        for j, n in enumerate(pr.pmap.free):
+            if n in ("psi", "phi"):
+                e[j] = wrap_angle(e[j])
+        z2.append(e ** 2 / np.diag(cov))
+    total = np.sum(z2, axis=0)
+    lo, hi = chi2.ppf([0.0005, 0.9995], draws)
+    print("sum of (error / sigma)^2 over 20 draws per parameter:",
+          {n: round(float(v), 1) for n, v in zip(pr.pmap.free, total, strict=True)},
+          f"(chi-square 20 dof, 99.9 % in [{lo:.1f}, {hi:.1f}])")
+    assert np.all((total > lo) & (total < hi)), total
+    assert "Newey-West" in pr.sigma_method
 
 
 # --------------------------------------------------------------------------

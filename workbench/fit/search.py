@@ -257,7 +257,9 @@ def final_estimate(problem, search, cancel, minimum, stage, on="fit", label=", p
         Appended to the best minimum's source when polished.
     scale_by_residual : bool
         False for a likelihood (no residual variance to scale by): the
-        covariance is then ``(J^T J)^-1`` of the deviance residuals.
+        covariance is then ``(J^T J)^-1`` of the deviance residuals. A
+        problem with an ``estimate_covariance(x, jac, res)`` method (method G)
+        computes its own covariance instead.
 
     Returns
     -------
@@ -274,8 +276,12 @@ def final_estimate(problem, search, cancel, minimum, stage, on="fit", label=", p
         jac = central_jacobian(problem.raw_residuals, x, steps(pmap))
     final = minimum(problem, x, best.source + (label if de.polish else ""))
     search.minima[0] = final
-    cov, corr = covariance(jac, res, pmap.n_free)
-    if not scale_by_residual:
+    if hasattr(problem, "estimate_covariance"):
+        # a problem that knows its residuals' structure (degrees of freedom, correlation)
+        cov, corr = problem.estimate_covariance(x, jac, res)
+    else:
+        cov, corr = covariance(jac, res, pmap.n_free)
+    if not scale_by_residual and not hasattr(problem, "estimate_covariance"):
         # a likelihood, not a least-squares fit: the Gauss-Newton information
         # J^T J of the deviance residuals is used unscaled (an approximation
         # of the Fisher information; no residual variance to scale by)

@@ -32,7 +32,14 @@ from workbench.core.sensors import (
 from workbench.fit.attitude import attitude_to_params, full_attitude_box, initial_quaternion, rotations_about
 from workbench.fit.results import FitResult, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
-from workbench.fit.statistics import FLOOR_CHI2
+from workbench.fit.statistics import (
+    FLOOR_CHI2,
+    central_hessian,
+    covariance,
+    hac_covariance,
+    sample_scores,
+    sandwich_covariance,
+)
 from workbench.io.telemetry import read_gnss_log
 from workbench.methods.solar import fix_dead_parameters, recovery_errors
 
@@ -41,6 +48,9 @@ from workbench.methods.solar import fix_dead_parameters, recovery_errors
 
 #: Loss-of-lock draws averaged by :meth:`GnssProblem.expected_axis_error`.
 EXPECTED_ERROR_DRAWS = 4
+#: Step of the deviance Hessian (visibility objective), as a fraction of each
+#: parameter's box width: 1e-5 gives the same sigmas to 1 % on the sample case.
+HESSIAN_STEP = 1e-4
 
 
 @dataclass
@@ -86,6 +96,7 @@ class GnssProblem:
     noise_source: str = "axis estimator on the fitted geometry (parametric bootstrap)"
     log: object = None
     evaluations: int = 0
+    sigma_method: str = ""
 
     def __post_init__(self):
         h = self.arc.t[1] - self.arc.t[0]
@@ -150,6 +161,64 @@ class GnssProblem:
             J = self._deviance(zeta).sum(axis=1)
         J[~check_inertia(P["lambda"], P["mu"])] = np.inf
         return J
+
+    @property
+    def n_dof(self):
+        """Independent residual components: 2 per axis residual (the difference
+        of two unit vectors is tangent to them to first order; its radial part
+        is of second order in the angle), 1 per satellite-epoch pair."""
+        return 2 * int(self.valid.sum()) if self.objective_kind == "axis" else int(self.usable.sum())
+
+    def estimate_covariance(self, x, jac, res):
+        """Covariance of the estimate ``x`` (``docs/design.md``, section 9).
+
+        Objective ``"axis"``: the consecutive per-epoch axis estimates may
+        share their errors (their satellites), and their size varies with
+        the geometry: the Newey-West sandwich estimator
+        :func:`workbench.fit.statistics.hac_covariance` over the epochs, with
+        2 degrees of freedom per epoch (:attr:`n_dof`).
+        Objective ``"visibility"``: the deviance is a likelihood whose edge
+        model (a logistic roll-off) is only an approximation, so the
+        Huber-White sandwich :func:`workbench.fit.statistics.sandwich_covariance`:
+        the Hessian of ``J / 2 = -log L`` by central differences
+        (:data:`HESSIAN_STEP` of each box width) and the per-epoch scores
+        (the pairs of one epoch share its attitude; loss-of-lock draws are
+        independent between epochs, so no lags).
+        Sets :attr:`sigma_method`.
+
+        Parameters
+        ----------
+        x : ndarray (n_free,)
+        jac : ndarray (m, n_free)
+            Jacobian of :meth:`raw_residuals` at ``x``.
+        res : ndarray (m,)
+
+        Returns
+        -------
+        cov, corr : ndarray (n_free, n_free)
+        """
+        n_free = self.pmap.n_free
+        dt = float(np.median(np.diff(self.t_obs))) if len(self.t_obs) > 1 else 1.0
+        epoch = np.rint((self.t_obs - self.t_obs[0]) / dt).astype(int)
+        if self.objective_kind == "axis":
+            cov, corr, lags = hac_covariance(jac, res, np.repeat(epoch[self.valid], 3), n_free,
+                                             n_data=self.n_dof)
+            self.sigma_method = (f"Newey-West sandwich (Bartlett kernel, {lags} lags of {dt:g} s) over "
+                                 f"{int(self.valid.sum())} epochs, 2 degrees of freedom per axis residual")
+            return cov, corr
+        H = 0.5 * central_hessian(self.objective, x, HESSIAN_STEP * (self.pmap.upper - self.pmap.lower))
+        if np.all(np.isfinite(H)):
+            g = sample_scores(jac, res, epoch[np.nonzero(self.usable)[0]])
+            cov, corr = sandwich_covariance(H, g)
+            self.sigma_method = ("Huber-White sandwich: Hessian of the deviance by central differences, "
+                                 f"scores of {len(g)} epochs")
+            return cov, corr
+        # a step left the physical inertia region: the Gauss-Newton information,
+        # covariance() scaled by s^2 = deviance / (m - n_free), that scale undone
+        cov, corr = covariance(jac, res, n_free)
+        cov = cov / max(float(res @ res) / max(len(res) - n_free, 1), 1e-300)
+        self.sigma_method = "unscaled Gauss-Newton information of the square-root deviance residuals"
+        return cov, corr
 
     def expected_axis_error(self, x, draws=EXPECTED_ERROR_DRAWS, seed=0):
         """RMS angle (rad) the axis estimator would err by if ``x`` were the truth.
@@ -275,7 +344,8 @@ class GnssResult(FitResult):
     ``J`` is in the unit of the objective (squared unit-vector differences,
     or the deviance ``-2 log L``), over ``n_points`` epochs with an axis
     estimate (or satellite-epochs for the visibility objective);
-    ``sigma_fit`` is ``sqrt(J / (m - n_free))`` over its ``m`` residuals.
+    ``sigma_fit`` is ``sqrt(J / (m - n_free))`` over its ``m`` independent
+    residual components (2 per axis residual, :attr:`GnssProblem.n_dof`).
 
     Attributes
     ----------
@@ -305,6 +375,7 @@ class GnssResult(FitResult):
             "noise_source": p.noise_source,
             "method": "gnss", "gnss_objective": p.objective_kind, "axis_estimator": p.estimator,
             "J_unit": "dimensionless, unit vectors" if p.objective_kind == "axis" else "deviance (-2 log L)",
+            "sigma_method": p.sigma_method,
             "axis_residual_rms_deg": float(np.sqrt(np.mean(ang[p.valid] ** 2))),
             "misclassified_fraction": self.misclassified,
             # the noise floor of the axis residual
@@ -344,7 +415,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     solution turned about the antenna axis at t0 in 30 deg steps, each
     polished; restarts until the axis residual reaches the estimator's
     expected error (:meth:`GnssProblem.expected_axis_error`); a final polish and the
-    covariance scaled by the residual.
+    covariance of :meth:`GnssProblem.estimate_covariance`.
 
     Parameters and return as :func:`workbench.methods.solar.reconstruct_solar`
     (``log`` is a :class:`workbench.io.telemetry.GnssLog`, ``problem`` a
@@ -355,8 +426,8 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     case, de, pmap, cancel, ev0 = fit_setup(problem, cancel)
     search = search_minima(problem, t_start, ev0, on_generation, cancel, gnss_minimum,
                            lambda x: axis_rotations(problem, x), "the antenna axis", "axis-rotation scan")
-    est = final_estimate(problem, search, cancel, gnss_minimum, "final polish",
-                         scale_by_residual=problem.objective_kind != "visibility")
+    # the covariance: GnssProblem.estimate_covariance (sandwich estimators)
+    est = final_estimate(problem, search, cancel, gnss_minimum, "final polish")
     x, res, final = est.x, est.res, est.final
     twin_note = (" [exact twin: 180 deg about the antenna axis with the rates across it "
                  "reversed; no data on this axis can tell them apart]")
@@ -369,7 +440,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     q, w = problem.histories(x[None, :])
     zeta = problem.zeta(x[None, :])[0]
     J = float(res @ res)
-    sigma_fit = math.sqrt(J / max(len(res) - pmap.n_free, 1))
+    sigma_fit = math.sqrt(J / max(problem.n_dof - pmap.n_free, 1))
     floor = final.chi2 < FLOOR_CHI2
     message = search.message
     if not message:

@@ -1,0 +1,146 @@
+"""The covariance of a least-squares estimate against analytic cases: the
+degrees of freedom of unit-vector residuals, and the Newey-West sandwich
+estimator on an AR(1) series.
+
+Truths used: the chi-square law of a residual variance with known Gaussian
+noise (Press et al., Numerical Recipes, ch. 15); the autocovariance
+``gamma_l = s_e^2 rho^l / (1 - rho^2)`` of an AR(1) process and its long-run
+variance ``sum_l gamma_l = gamma_0 (1 + rho) / (1 - rho)`` (Hamilton, Time
+Series Analysis, 1994, chs. 3 and 7); the hand-differentiated Hessian
+of a polynomial; the known covariance ``sigma^2 (X^T X)^-1`` of a Gaussian
+linear model, to which the Huber-White sandwich of its likelihood tends.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
+from scipy.stats import chi2
+
+from workbench.fit.statistics import (
+    central_hessian,
+    central_jacobian,
+    covariance,
+    hac_covariance,
+    newey_west_lags,
+    sample_scores,
+    sandwich_covariance,
+)
+
+
+def _axis_fit(n, sigma_rad, seed):
+    """A constant unit axis fitted to ``n`` noisy unit vectors: the residuals
+    ``zeta(b) - eta_t`` (3 components each) and their Jacobian at the fit.
+
+    ``eta_t`` is the true axis tilted by a Gaussian error of ``sigma_rad``
+    per tangent component; ``b`` is the two tilt angles of the model axis.
+    """
+    rng = np.random.default_rng(seed)
+    a, u, v = np.eye(3)
+    n_t = rng.normal(0.0, sigma_rad, (n, 2))
+    eta = a + n_t[:, :1] * u + n_t[:, 1:] * v
+    eta /= np.linalg.norm(eta, axis=1, keepdims=True)
+
+    def resid(B):
+        z = a[None] + B[:, :1] * u + B[:, 1:] * v
+        z /= np.linalg.norm(z, axis=1, keepdims=True)
+        return (z[:, None, :] - eta[None]).reshape(len(B), -1)
+
+    sol = least_squares(lambda b: resid(b[None])[0], np.zeros(2), xtol=1e-14, ftol=1e-14)
+    jac = central_jacobian(resid, sol.x, np.full(2, 1e-6))
+    return jac, resid(sol.x[None])[0]
+
+
+def test_unit_vector_residuals_have_two_degrees_of_freedom():
+    # Truth: with Gaussian errors of sigma per tangent component, sum |r|^2 / sigma^2
+    # is chi-square with 2 n - 2 dof (the radial part of r is second order:
+    # sigma^2 / 2 per vector, 0.1 % of the sum here). The implied s^2 of the
+    # covariance must lie in that law's 99.9 % interval; counting 3 dof per
+    # vector gives s^2 = 2/3 sigma^2, far outside it.
+    n, sigma = 600, 0.05
+    jac, res = _axis_fit(n, sigma, seed=11)
+    dof = 2 * n - 2
+    lo, hi = chi2.ppf([0.0005, 0.9995], dof) / dof
+    inv = np.linalg.inv(jac.T @ jac)
+    cov, _ = covariance(jac, res, 2, n_data=2 * n)
+    s2 = cov[0, 0] / inv[0, 0] / sigma ** 2
+    assert lo < s2 < hi, (s2, lo, hi)
+    old, _ = covariance(jac, res, 2)               # 3 components counted per vector
+    assert not lo < old[0, 0] / inv[0, 0] / sigma ** 2 < hi
+    # the sandwich estimator with no lags sees the same two degrees of freedom
+    hac, _, lags = hac_covariance(jac, res, np.repeat(np.arange(n), 3), 2, n_data=2 * n, lags=0)
+    assert lags == 0
+    np.testing.assert_allclose(np.diag(hac) / np.diag(cov), 1.0, atol=0.15)
+
+
+def test_newey_west_variance_of_an_ar1_mean():
+    # Truth: an AR(1) series x_t = rho x_{t-1} + e_t; the mean fitted by least
+    # squares (Jacobian a column of ones). The Bartlett-kernel estimate with L
+    # lags has the expectation (gamma_0 + 2 sum_{l<=L} (1 - l/(L+1)) gamma_l) / n,
+    # which tends to the long-run variance gamma_0 (1 + rho) / (1 - rho) / n:
+    # n_eff = n (1 - rho) / (1 + rho), a third of n for rho = 0.5.
+    n, rho, L = 200_000, 0.5, 60
+    rng = np.random.default_rng(5)
+    x = lfilter([1.0], [1.0, -rho], rng.normal(0.0, 1.0, n))
+    res = x - x.mean()
+    jac = np.ones((n, 1))
+    cov, _, used = hac_covariance(jac, res, np.arange(n), 1, lags=L)
+    assert used == L
+    gamma = rho ** np.arange(L + 1) / (1 - rho ** 2)
+    expected = (gamma[0] + 2 * np.sum((1 - np.arange(1, L + 1) / (L + 1)) * gamma[1:])) / n
+    long_run = gamma[0] * (1 + rho) / (1 - rho) / n
+    # sampling sd of a Bartlett estimate: sqrt(4 L / (3 n)) = 2 % here; 4 sd
+    assert abs(cov[0, 0] / expected - 1) < 0.08, cov[0, 0] / expected
+    # the kernel's truncation bias: -2 rho / ((1 - rho)^2 (L + 1)) / 3 = -2.2 %
+    assert abs(cov[0, 0] / long_run - 1) < 0.10
+    iid, _ = covariance(jac, res, 1)
+    n_eff = n * iid[0, 0] / cov[0, 0]
+    assert abs(n_eff / (n * (1 - rho) / (1 + rho)) - 1) < 0.10
+
+
+def test_newey_west_lag_rule():
+    # Truth: the printed rule floor(4 (n / 100)^(2/9)) of Newey and West (1994)
+    assert [newey_west_lags(n) for n in (100, 151, 1000)] == [4, 4, math.floor(4 * 10 ** (2 / 9))]
+
+
+def test_missing_samples_keep_the_lags_in_time():
+    # a sample left out contributes a zero score: the lag-1 term then pairs
+    # only the residuals one sample apart in time, never across the gap
+    jac = np.ones((4, 1))
+    res = np.array([1.0, 1.0, -1.0, -1.0])
+    gap, _, _ = hac_covariance(jac, res, np.array([0, 1, 3, 4]), 1, lags=1)
+    # scores 1, 1, 0, -1, -1: S = 4 + 2 * 0.5 * (1 + 0 + 0 + 1) = 6; C = 4/3 * 6 / 16
+    assert gap[0, 0] == pytest.approx(4 / 3 * 6 / 16, rel=1e-12)
+    # without the gap the lag-1 term is 1 - 1 + 1 = 1: S = 5
+    tight, _, _ = hac_covariance(jac, res, np.arange(4), 1, lags=1)
+    assert tight[0, 0] == pytest.approx(4 / 3 * 5 / 16, rel=1e-12)
+
+
+def test_central_hessian_of_a_polynomial():
+    # Truth: f(x) = x^T A x / 2 + sum x_i^3 has the Hessian A + diag(6 x)
+    A = np.array([[4.0, 1.0, -0.5], [1.0, 3.0, 0.2], [-0.5, 0.2, 2.0]])
+    x = np.array([0.3, -0.7, 1.1])
+
+    def f(X):
+        return 0.5 * np.einsum("si,ij,sj->s", X, A, X) + np.sum(X ** 3, axis=1)
+
+    # central differences of a cubic are exact up to rounding: 1e-6 relative
+    np.testing.assert_allclose(central_hessian(f, x, np.full(3, 1e-3)), A + np.diag(6 * x), rtol=1e-6, atol=1e-6)
+
+
+def test_sandwich_of_a_correct_gaussian_likelihood_is_the_known_covariance():
+    # Truth: a linear model y = X b + e, e ~ N(0, s^2), has cov(b) = s^2 (X^T X)^-1.
+    # Its -log L = sum r^2 / (2 s^2): Hessian X^T X / s^2, scores x_i r_i / s^2;
+    # the sandwich tends to the known covariance (White 1982); with n = 20000
+    # its sampling error is a few % (tolerance 8 %).
+    rng = np.random.default_rng(2)
+    n, s = 20_000, 0.3
+    X = np.column_stack([np.ones(n), rng.normal(size=n), rng.uniform(-1, 1, n)])
+    y = X @ np.array([1.0, -2.0, 0.5]) + rng.normal(0.0, s, n)
+    b = np.linalg.lstsq(X, y, rcond=None)[0]
+    r = y - X @ b
+    H = X.T @ X / s ** 2
+    cov, _ = sandwich_covariance(H, sample_scores(-X / s, r / s, np.arange(n)))
+    np.testing.assert_allclose(np.diag(cov), np.diag(s ** 2 * np.linalg.inv(X.T @ X)), rtol=0.08)
