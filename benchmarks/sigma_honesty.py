@@ -1,36 +1,75 @@
 """Are the reported sigmas honest? Spread of estimates over noise draws.
 
-Simulates the sample case's truth with N independent noise draws (0.01 A),
-fits each with the full default reconstruction (DE + restarts + polish), and
-compares, per parameter, the standard deviation of the estimates around the
-truth with the median reported 1-sigma. Honest sigmas give a ratio near 1
-(for N = 20 the ratio's own 2-sigma band is about 0.7..1.3).
+Method S (default): simulates the sample case's truth with N independent
+noise draws (0.01 A), fits each with the full default reconstruction (DE +
+restarts + polish), and compares, per parameter, the standard deviation of
+the estimates around the truth with the median reported 1-sigma. Honest
+sigmas give a ratio near 1 (for N = 20 the ratio's own 2-sigma band is about
+0.7..1.3).
 
     python benchmarks/sigma_honesty.py --draws 20
+
+Method G (``--method gnss``): the truth of ``data/gnss-demo`` simulated N
+times (``workbench.simulation.simulate_gnss``) and each log fitted by the
+final least-squares polish from the truth (the covariance is what is
+tested, not the search), in the variants
+
+* ``axis-noise``: the true antenna-axis series turned at each epoch by an
+  independent Gaussian 5 deg rotation (the published experiment), two-step fit;
+* ``cone`` / ``lsq``: the simulated tracked-satellite log through the
+  per-epoch cone or least-squares axis estimator, two-step fit;
+* ``visibility``: the same log, direct visibility objective.
+
+The per-epoch estimators' errors are set by the constellation geometry in
+view, so one draw is a start epoch drawn uniformly over a day (same truth
+in the orbital frame) with its own loss-of-lock and axis-noise draws.
+Per parameter it reports ``spread / median(sigma)`` (spread: standard
+deviation of the estimates, ddof = 1) with its 95 % interval from the
+chi-square law of the sample variance, for the reported sigma and, for the
+two-step fit, the earlier covariances (3 degrees of freedom per axis
+residual; 2 without the correlation term).
+
+    python benchmarks/sigma_honesty.py --method gnss --draws 200 --workers 2 \
+        --out benchmarks/results/sigma-gnss      # 9 min on this 2-core machine
+    python benchmarks/sigma_honesty.py --from-rows benchmarks/results/sigma-gnss/rows.parquet
 """
 
 import argparse
+import datetime
 import math
 import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
+from scipy.stats import chi2
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from workbench.campaign.draws import perturb_axes  # noqa: E402
 from workbench.core.frames import wrap_angle  # noqa: E402
+from workbench.fit.polish import polish  # noqa: E402
+from workbench.fit.statistics import covariance  # noqa: E402
 from workbench.io.case import PARAMETERS, load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
-from workbench.methods import reconstruct  # noqa: E402
-from workbench.simulation import simulate  # noqa: E402
+from workbench.methods import build_gnss_problem, reconstruct  # noqa: E402
+from workbench.simulation import simulate, simulate_gnss  # noqa: E402
+
+GNSS_CASE = ROOT / "data" / "gnss-demo" / "case.toml"
+GNSS_VARIANTS = ("axis-noise", "cone", "lsq", "visibility")
+#: 1-sigma of the axis-noise variant's rotation: the published 3 sigma = 15 deg.
+AXIS_NOISE_DEG = 5.0
+#: The sigmas compared: the reported one, the one reported before (two-step:
+#: i.i.d. residuals, 3 degrees of freedom per axis residual; direct: the
+#: unscaled Gauss-Newton information) and, for the two-step fit, the i.i.d.
+#: one with 2 degrees of freedom per axis residual.
+SIGMAS = ("sigma", "sigma_before", "sigma_iid_2dof")
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=500)
-    a = ap.parse_args()
+def solar(a):
     case = load_case(ROOT / "data" / "aist-like" / "case.toml")
     errs, sigs, floors = [], [], 0
     for i in range(a.draws):
@@ -55,6 +94,175 @@ def main():
         spread = math.sqrt(np.mean(errs[:, j] ** 2))
         med = float(np.median(sigs[:, j]))
         print(f"{n:<8} {spread / f:12.4g} {med / f:14.4g} {spread / med:7.2f}  {PARAMETERS[n].unit}")
+
+
+def gnss_draw(args):
+    """One draw: the rows (one per variant and free parameter) of its fits."""
+    draw, seed, variants, max_nfev = args
+    base = load_case(GNSS_CASE)
+    rng = np.random.default_rng([seed, draw])
+    offset_s = float(rng.uniform(0.0, 86400.0))
+    case = base.replace(start=base.start + datetime.timedelta(seconds=offset_s))
+    sim = simulate_gnss(case, seed=int(rng.integers(0, 2**31 - 1)))
+    log = sim.log(source=f"draw {draw}")
+    rows = []
+    for v in variants:
+        t0 = time.perf_counter()
+        if v == "axis-noise":
+            pr = build_gnss_problem(case, log, objective="axis", estimator="cone")
+            eta, _ = perturb_axes(sim.axis_O, math.radians(AXIS_NOISE_DEG), np.random.default_rng([seed, draw, 7]))
+            pr.eta, pr.valid = eta, np.ones(len(eta), dtype=bool)
+        elif v in ("cone", "lsq"):
+            pr = build_gnss_problem(case, log, objective="axis", estimator=v)
+        else:
+            pr = build_gnss_problem(case, log, objective="visibility")
+        x0 = pr.pmap.vector(case.truth)
+        x, jac, res = polish(pr, x0, on="raw", max_nfev=max_nfev)
+        cov, _ = pr.estimate_covariance(x, jac, res)
+        sig = {"sigma": np.sqrt(np.diag(cov))}
+        c_iid, _ = covariance(jac, res, pr.pmap.n_free)
+        c_2dof = covariance(jac, res, pr.pmap.n_free, n_data=pr.n_dof)[0]
+        if pr.objective_kind == "axis":
+            # before: s^2 over 3 components per axis residual, residuals independent
+            sig["sigma_before"] = np.sqrt(np.diag(c_iid))
+            sig["sigma_iid_2dof"] = np.sqrt(np.diag(c_2dof))
+            # residual autocorrelation of the axis errors at one epoch's lag
+            r = res.reshape(-1, 3)
+            rho1 = float(np.sum(r[1:] * r[:-1]) / np.sum(r * r))
+        else:
+            # before: the unscaled Gauss-Newton information of the square-root deviance residuals
+            s2 = float(res @ res) / (len(res) - pr.pmap.n_free)
+            sig["sigma_before"] = np.sqrt(np.diag(c_iid) / s2)
+            sig["sigma_iid_2dof"] = np.full(len(x), math.nan)
+            rho1 = math.nan
+        e = x - x0
+        for j, n in enumerate(pr.pmap.free):
+            if n in ("psi", "phi"):
+                e[j] = wrap_angle(e[j])
+        # the joint test: Mahalanobis distances, chi-square with n_free dof if C is right
+        d2 = float(e @ np.linalg.solve(cov, e))
+        d2_iid = float(e @ np.linalg.solve(c_2dof, e)) if pr.objective_kind == "axis" else math.nan
+        wall = time.perf_counter() - t0
+        for j, n in enumerate(pr.pmap.free):
+            rows.append({"variant": v, "draw": draw, "start_offset_s": round(offset_s, 3), "parameter": n,
+                         "error_si": float(e[j]), **{k: float(s[j]) for k, s in sig.items()},
+                         "mahalanobis": d2, "mahalanobis_iid_2dof": d2_iid, "rho_lag1": rho1,
+                         "n_points": pr.n_points, "sigma_method": pr.sigma_method,
+                         "wall_s": round(wall, 3)})
+    return rows
+
+
+def ratio_interval(errors, sigmas, about_truth=True, level=0.95):
+    """``spread(errors) / median(sigmas)`` with its ``level`` interval.
+
+    The spread is the RMS of the errors about the truth (``about_truth``;
+    ``N s^2 / sigma^2 ~ chi2(N)`` for unbiased Gaussian errors) or their
+    standard deviation (ddof = 1, ``(N - 1) s^2 / sigma^2 ~ chi2(N - 1)``);
+    the interval is that chi-square law's, the median sigma taken as exact.
+    """
+    n = len(errors)
+    dof = n if about_truth else n - 1
+    spread = math.sqrt(np.mean(np.square(errors))) if about_truth else np.std(errors, ddof=1)
+    r = float(spread / np.median(sigmas))
+    lo = r * math.sqrt(dof / chi2.ppf(0.5 + level / 2, dof))
+    hi = r * math.sqrt(dof / chi2.ppf(0.5 - level / 2, dof))
+    return r, lo, hi
+
+
+def gnss_summary(rows, draws, seed, wall, command):
+    """The summary (markdown) of the method-G rows."""
+    took = f", {wall / 60:.1f} min on 2 processes" if math.isfinite(wall) else ""
+    lines = [f"# Sigma honesty, method G: {draws} draws, seed {seed}{took}", "",
+             f"    {command}", "",
+             "ratio = spread / median(sigma) with its [95 % interval] from the chi-square law of the "
+             "sample variance. Spread: RMS of estimate - truth (`RMS`) or the standard deviation of "
+             "the estimates (`std`, ddof = 1). `reported`: the sigma the fit reports now; `before`: "
+             "the one it reported before (two-step: s^2 over 3 components per axis residual, "
+             "residuals independent; direct: the unscaled Gauss-Newton information); `iid 2 dof`: "
+             "2 components per axis residual, residuals independent.", ""]
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    for v in variants:
+        sub = [r for r in rows if r["variant"] == v]
+        rho = np.array([r["rho_lag1"] for r in sub if r["parameter"] == sub[0]["parameter"]])
+        head = f"sigma method: {sub[0]['sigma_method']}"
+        if np.isfinite(rho).all():
+            head += f"; lag-1 (10 s) autocorrelation of the axis residuals: median {np.median(rho):.2f}"
+        first = [r for r in sub if r["parameter"] == sub[0]["parameter"]]
+        k = sum(1 for r in sub if r["draw"] == sub[0]["draw"])
+        d2 = np.array([r["mahalanobis"] for r in first])
+        head += (f"; Mahalanobis distance over its expectation {k}: mean {np.mean(d2) / k:.2f}, "
+                 f"median {np.median(d2) / chi2.ppf(0.5, k):.2f} (over the chi-square median)")
+        d_iid = np.array([r["mahalanobis_iid_2dof"] for r in first])
+        if np.isfinite(d_iid).all():
+            head += (f"; the same with iid 2 dof: mean {np.mean(d_iid) / k:.2f}, "
+                     f"median {np.median(d_iid) / chi2.ppf(0.5, k):.2f}")
+        lines += [f"## {v}", "", head, "",
+                  "| parameter | unit | RMS error | bias / std | median sigma | RMS / sigma, reported "
+                  "| std / sigma, reported | RMS / sigma, before | RMS / sigma, iid 2 dof |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for n in dict.fromkeys(r["parameter"] for r in sub):
+            pr = [r for r in sub if r["parameter"] == n]
+            e = np.array([r["error_si"] for r in pr])
+            f = PARAMETERS[n].to_si
+            cells = []
+            for k, about in (("sigma", True), ("sigma", False), ("sigma_before", True), ("sigma_iid_2dof", True)):
+                s = np.array([r[k] for r in pr])
+                if np.isfinite(s).all():
+                    r_, lo, hi = ratio_interval(e, s, about_truth=about)
+                    cells.append(f"{r_:.2f} [{lo:.2f}, {hi:.2f}]")
+                else:
+                    cells.append("")
+            lines.append(f"| {n} | {PARAMETERS[n].unit} | {math.sqrt(np.mean(e ** 2)) / f:.4g} | "
+                         f"{np.mean(e) / np.std(e, ddof=1):+.2f} | "
+                         f"{np.median([r['sigma'] for r in pr]) / f:.4g} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def gnss(a):
+    t0 = time.perf_counter()
+    tasks = [(i, a.seed, tuple(a.variants), a.max_nfev) for i in range(a.draws)]
+    rows = []
+    with ProcessPoolExecutor(max_workers=max(1, min(a.workers, 2))) as ex:
+        for k, r in enumerate(ex.map(gnss_draw, tasks)):
+            rows += r
+            if (k + 1) % 10 == 0:
+                print(f"{k + 1} draws, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    command = ("python benchmarks/sigma_honesty.py --method gnss " +
+               f"--draws {a.draws} --seed {a.seed} --variants {' '.join(a.variants)} --max-nfev {a.max_nfev}"
+               + (f" --out {a.out}" if a.out else ""))
+    text = gnss_summary(rows, a.draws, a.seed, time.perf_counter() - t0, command)
+    print(text)
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame(rows).to_parquet(out / "rows.parquet", index=False)
+        (out / "summary.md").write_text(text + "\n")
+
+
+def gnss_from_rows(a):
+    """The summary again from committed rows (no fits)."""
+    rows = pd.read_parquet(a.from_rows).to_dict("records")
+    draws = len({r["draw"] for r in rows})
+    print(gnss_summary(rows, draws, a.seed, math.nan, f"python benchmarks/sigma_honesty.py --from-rows {a.from_rows}"))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--method", choices=("solar", "gnss"), default="solar")
+    ap.add_argument("--draws", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=500)
+    ap.add_argument("--variants", nargs="+", choices=GNSS_VARIANTS, default=list(GNSS_VARIANTS),
+                    help="method G only")
+    ap.add_argument("--workers", type=int, default=2, help="method G only: processes (at most 2)")
+    ap.add_argument("--max-nfev", type=int, default=40, help="method G only: polish evaluations")
+    ap.add_argument("--out", help="method G only: directory for rows.parquet and summary.md")
+    ap.add_argument("--from-rows", help="method G only: print the summary of a rows.parquet, no fits")
+    a = ap.parse_args()
+    if a.from_rows:
+        gnss_from_rows(a)
+    else:
+        (gnss if a.method == "gnss" else solar)(a)
 
 
 if __name__ == "__main__":
