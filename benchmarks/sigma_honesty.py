@@ -30,7 +30,7 @@ two-step fit, the earlier covariances (3 degrees of freedom per axis
 residual; 2 without the correlation term).
 
     python benchmarks/sigma_honesty.py --method gnss --draws 200 --workers 2 \
-        --out benchmarks/results/sigma-gnss      # 9 min on this 2-core machine
+        --out benchmarks/results/sigma-gnss      # about 8 min on this 2-core machine
     python benchmarks/sigma_honesty.py --from-rows benchmarks/results/sigma-gnss/rows.parquet
 """
 
