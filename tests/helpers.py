@@ -155,7 +155,7 @@ def open_app(pg, url):
     # a loaded 2-core machine can take long for any step (screenshots, clicks)
     pg.set_default_timeout(90000)
     pg.goto(url, timeout=120000)
-    pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=60000)
+    pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=120000)
 
 
 def active_tab(pg, name):

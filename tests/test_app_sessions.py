@@ -396,7 +396,7 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     pg.locator("input[type=file][accept='.json']").set_input_files(str(path))
     wait_text(pg, "Residuals, measured - model current: A and B")
     # both runs are back in the runs table
-    pg.locator(".tabulator-row").filter(has_text="aist-like").nth(1).wait_for(timeout=60000)
+    pg.locator(".tabulator-row").filter(has_text="aist-like").nth(1).wait_for(timeout=120000)
     assert pg.get_by_text(re.compile(r"^Problem:")).count() == 0
     # the comparison at the top of the view
     pg.get_by_text("Compare two runs").first.evaluate("e => e.scrollIntoView({block: 'start'})")

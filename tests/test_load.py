@@ -1,19 +1,24 @@
-"""Load: five browser sessions fitting at once on one app server.
+"""Load: browser sessions fitting at once on one app server.
 
 A dedicated server started as README says, ``workbench serve`` (``panel
 serve apps/recon.py`` with the allocator settings of
 ``workbench.app.serving.SERVER_ALLOCATOR_ENV``; its memory is this test's
-alone), with short session clean-up times. Five headless-chromium pages each
-upload their own telemetry (the sample case simulated with five noise
+alone), with short session clean-up times. N headless-chromium pages each
+upload their own telemetry (the sample case simulated with N noise
 realisations), type the same small fit settings and run at the same time. Checked:
 every run finishes; each page's Result JSON names its own upload and equals,
 bit for bit, the library's own fit of that file with the settings recorded in
 the JSON (so no session saw another's data); after the pages close, the
-server destroys the five sessions: a probe session finds itself the only
-app session alive (after each of two rounds of five), and the server's
+server destroys the N sessions: a probe session finds itself the only
+app session alive (after each round of N), and the server's
 memory, both in use (malloc's bytes) and resident (RSS), is back at its
 level after a warm-up session. The figures, with the per-session fit time
 against a single session, go to test-artifacts/load_figures.txt.
+
+The suite runs three sessions in one round; the full load test, five
+sessions in two rounds (a leak per session would also show as growth from
+one round to the next), is
+``WORKBENCH_LOAD_SESSIONS=5 WORKBENCH_LOAD_ROUNDS=2 pytest --full tests/test_load.py``.
 """
 
 import json
@@ -31,7 +36,9 @@ from workbench.app.serving import allocator_differences, rss_mb
 pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[1]
-N_SESSIONS = 5
+#: Sessions at once, and rounds of them (the full test: 5 and 2).
+N_SESSIONS = int(os.environ.get("WORKBENCH_LOAD_SESSIONS", "3"))
+N_ROUNDS = int(os.environ.get("WORKBENCH_LOAD_ROUNDS", "1"))
 #: Short fits: each must only finish (any verdict), so that the results can be
 #: compared with the library's own fits of the same settings.
 SETTINGS = {"Max generations": 40}
@@ -47,7 +54,7 @@ def server(tmp_path_factory):
 
 
 def write_uploads(folder):
-    """The sessions' telemetry: the sample case simulated with five noise realisations."""
+    """The sessions' telemetry: the sample case simulated with N_SESSIONS noise realisations."""
     from workbench.io.case import load_case
     from workbench.io.telemetry import write_telemetry_csv
     from workbench.simulation import simulate
@@ -81,7 +88,7 @@ def result_json(pg):
 
 
 def run_round(browser, url, uploads, seed0):
-    """Five pages (one per upload) start their fits at once; returns (pages, start time)."""
+    """The pages (one per upload) start their fits at once; returns (pages, start time)."""
     pages = [prepare(browser, url, path, seed=seed0 + i) for i, path in enumerate(uploads)]
     t0 = time.monotonic()
     for _, pg in pages:
@@ -112,7 +119,7 @@ def close_and_probe(browser, server, pages):
             "malloc_used_mb": float(m["used"]), "malloc_free_mb": float(m["free"])}
 
 
-def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp_path):
+def test_sessions_fit_at_once_each_with_its_own_result_and_the_memory_comes_back(server, uploads, tmp_path):
     from playwright.sync_api import sync_playwright
 
     from workbench.io.case import case_from_dict
@@ -133,7 +140,7 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
             single_s = time.monotonic() - t0
             warm = close_and_probe(browser, server, [(ctx, pg)])
 
-            # round 1: five at once, each result checked below
+            # round 1: all at once, each result checked below
             pages, t0 = run_round(browser, server["url"], uploads, seed0=10)
             peak_mb = rss_mb(pid)
             docs = []
@@ -146,17 +153,17 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
                 peak_mb = max(peak_mb, rss_mb(pid))
                 docs.append(result_json(pg))
             all_s = time.monotonic() - t0
-            round1 = close_and_probe(browser, server, pages)
+            probes = {"warm-up": warm, "round 1": close_and_probe(browser, server, pages)}
 
-            # round 2: five more; a leak per session would show as growth over round 1
-            pages, _ = run_round(browser, server["url"], uploads, seed0=20)
-            for _, pg in pages:
-                wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=900)
-            peak_mb = max(peak_mb, rss_mb(pid))
-            round2 = close_and_probe(browser, server, pages)
+            # further rounds: a leak per session would show as growth from round to round
+            for k in range(2, N_ROUNDS + 1):
+                pages, _ = run_round(browser, server["url"], uploads, seed0=10 * k)
+                for _, pg in pages:
+                    wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=900)
+                peak_mb = max(peak_mb, rss_mb(pid))
+                probes[f"round {k}"] = close_and_probe(browser, server, pages)
         finally:
             browser.close()
-    probes = {"warm-up": warm, "round 1": round1, "round 2": round2}
     figures = (f"single session fit {single_s:.1f} s; {N_SESSIONS} at once: {all_s:.1f} s in all, "
                f"{all_s / N_SESSIONS:.1f} s per session; server RSS peak {peak_mb:.0f} MB; after "
                + "; ".join(f"{k} closed: RSS {v['rss_mb']:.0f} MB, malloc used {v['malloc_used_mb']:.1f} MB, "
@@ -176,7 +183,7 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
     assert len({d["J"] for d in docs}) == N_SESSIONS
     # every closed session's app object was released (the registry lives in
     # workbench.app.serving, imported once per server process, so it sees them all)
-    assert [v["alive"] for v in probes.values()] == [1, 1, 1], "closed sessions still alive"
+    assert [v["alive"] for v in probes.values()] == [1] * (N_ROUNDS + 1), "closed sessions still alive"
     # the session-destroyed callbacks ran (Bokeh clears the app script's
     # globals before calling them; a failing one is only logged)
     failed = [ln for ln in server["log"].read_text(errors="replace").splitlines()
@@ -191,7 +198,7 @@ def test_five_sessions_fit_at_once_each_with_its_own_result(server, uploads, tmp
     # benchmarks/serve_memory.py).
     assert not allocator_differences(process_environ(pid)), \
         "the server runs without workbench serve's allocator settings"
-    for k in ("round 1", "round 2"):
+    for k in [k for k in probes if k != "warm-up"]:
         grown = probes[k]["malloc_used_mb"] - warm["malloc_used_mb"]
         assert grown < 3.0, f"{grown:.1f} MB more malloc'd memory in use after {k} closed"
         grown = probes[k]["rss_mb"] - warm["rss_mb"]
