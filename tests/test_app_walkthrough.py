@@ -65,17 +65,22 @@ def every_tab_at_1280_and_1920(page):
                 h = Math.max(h, e.scrollHeight);
         }
         return h; }"""
-    # the main area scrolls itself: none of its content may be wider than it
-    main_overflow = """() => {
+    # nothing shown in the main area reaches past its right edge (Bokeh's renderer
+    # placeholders, empty boxes the tabs clip, do not count)
+    past_main = """() => {
         function* walk(r) {
             for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
-        let w = 0;
-        for (const e of walk(document)) {
-            const y = getComputedStyle(e).overflowY;
-            if ((y === 'auto' || y === 'scroll') && e.getBoundingClientRect().width > 600)
-                w = Math.max(w, e.scrollWidth - e.clientWidth);
+        let main = null;
+        for (const e of walk(document))
+            if (String(e.className).includes('scrollable-vertical') && e.getBoundingClientRect().width > 600) main = e;
+        const right = main.getBoundingClientRect().right, out = [];
+        for (const e of walk(main)) {
+            const r = e.getBoundingClientRect();
+            if (r.width > 0 && r.right > right + 1 && getComputedStyle(e).visibility === 'visible'
+                && !String(e.className).includes('bk-GlyphRenderer'))
+                out.push(`${String(e.className).slice(0, 60)} (${Math.round(r.right - right)} px)`);
         }
-        return w; }"""
+        return out.slice(0, 3); }"""
     tabs_height = """() => {
         function* walk(r) {
             for (const e of r.querySelectorAll('*')) { yield e; if (e.shadowRoot) yield* walk(e.shadowRoot); } }
@@ -92,8 +97,8 @@ def every_tab_at_1280_and_1920(page):
             # the page fits the window's width: no horizontal scrolling in any tab
             overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
             assert overflow <= 1, f"{name} at {width} px is {overflow} px wider than the window"
-            inside = page.evaluate(main_overflow)
-            assert inside <= 1, f"{name} at {width} px: content {inside} px wider than the main area"
+            past = page.evaluate(past_main)
+            assert not past, f"{name} at {width} px: past the main area's right edge: {past}"
             heights[name] = page.evaluate(main_height)
             own[name] = round(page.evaluate(tabs_height))
         print(f"main area's height per tab at {width} px: {heights}; the tabs' own: {own}")

@@ -77,10 +77,11 @@ WIDGETS = {
 #: cell and hides the inactive ones with ``visibility: hidden``, so the cell
 #: would be as tall as the tallest tab: the hidden ones are taken out of the
 #: flow instead (kept at their own size, so a plot or the 3-D view need no new
-#: layout when shown) and clipped at the tabs' bottom edge (a tab wider than
-#: the window still scrolls sideways).
+#: layout when shown) and clipped at the tabs' edges (also Bokeh's empty
+#: renderer boxes, which reach some 40-70 px past a plot's right edge and
+#: would make the main area scroll sideways).
 TABS_CSS = """
-:host { position: relative; overflow-y: clip; }
+:host { position: relative; overflow: clip; }
 :host > [style*="visibility: hidden"] { position: absolute; top: 0; left: 0; right: 0; }
 """
 
