@@ -339,7 +339,7 @@ def test_birds_sample_fits_to_the_end_and_shows_its_result_residuals_and_sun_fra
     stages = page.evaluate("""() => { for (const d of Bokeh.documents) {
         const m = d.get_model_by_name('wb-convergence'); if (m) return m.data.generation.length; }
         return -1; }""")
-    assert stages >= 4        # heads of 30, 60 and 110 s and the whole arc
+    assert stages == 4        # one run: heads of 30, 60 and 110 s and the whole arc (not one per generation)
     shot(page, "tumbler_result_1280")
     page.mouse.move(900, 500)
     page.mouse.wheel(0, 900)

@@ -297,6 +297,7 @@ def test_a_gnss_run_comes_back_with_its_axis_fit():
     # truth: the original run's fitted axis and its residual angles
     np.testing.assert_allclose(r.axis_fit, o.axis_fit, rtol=0, atol=1e-12)
     assert r.axis_noise_rad == pytest.approx(o.axis_noise_rad, rel=1e-12)
+    assert r.sigma_method == o.sigma_method and o.sigma_method.startswith("Newey-West")
     ra, ro = residual_series(r), residual_series(o)
     assert ra.channels == ["antenna axis"] and ra.unit == "deg"
     np.testing.assert_allclose(ra.values[0], ro.values[0], rtol=0, atol=1e-9)

@@ -92,7 +92,7 @@ def every_tab_at_1280_and_1920(page):
         heights, own = {}, {}
         for i, name in enumerate(TABS):
             page.get_by_role("tab", name=name).click()
-            time.sleep(0.7)       # let the layout settle for the picture
+            time.sleep(1.5)       # let the layout settle for the picture and the measures
             shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
             # the page fits the window's width: no horizontal scrolling in any tab
             overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")

@@ -119,7 +119,7 @@ CASE_HELP = "a case file, or the name of a bundled sample (workbench samples lis
 RECONSTRUCT_EXIT_STATUS = """\
 exit status:
   0    the fit reached the noise floor
-  2    bad input or a bad option (one line on stderr; nothing is fitted)
+  2    bad input or a bad option (one line on stderr; refused before any fit)
   3    the fit did not reach the noise floor (the result is still written)
   130  interrupted with Ctrl-C (the best result so far is written)"""
 
@@ -315,15 +315,26 @@ def cmd_export(args):
     from workbench.methods.export import write_result_aem
 
     check_output(args.aem, f"--aem {args.aem}")
+    if args.result.is_dir():
+        raise InputError("is a folder: give a result JSON", str(args.result))
     if not args.result.is_file():
         raise InputError("file not found", str(args.result))
     try:
         doc = json.loads(args.result.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise InputError(f"cannot read ({e.strerror or e})", str(args.result)) from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         where = f"line {e.lineno}" if isinstance(e, json.JSONDecodeError) else None
         raise InputError(f"not a result JSON ({e.msg if isinstance(e, json.JSONDecodeError) else e.reason})",
                          str(args.result), where) from None
-    write_result_aem(doc, args.aem, frame=args.frame, source=str(args.result))
+    try:
+        write_result_aem(doc, args.aem, frame=args.frame, source=str(args.result))
+    except InputError:
+        raise
+    except (AttributeError, TypeError, ValueError, KeyError) as e:
+        # a hand-edited or foreign document with a value of the wrong type somewhere
+        raise InputError(f"not a result JSON of the workbench ({type(e).__name__}: {e})",
+                         str(args.result)) from None
     print(f"wrote {args.aem}")
     return 0
 

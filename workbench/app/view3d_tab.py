@@ -264,7 +264,8 @@ class View3DTab(pn.viewable.Viewer):
         x = problem.pmap.vector(best)
         q, _ = problem.histories(x[None, :])
         model = problem.grid_currents(x[None, :])[0]
-        if self.view.data is None or len(self.view.data.t) != len(problem.arc.t):
+        if (self.view.data is None or len(self.view.data.t) != len(problem.arc.t)
+                or self.view.data.frame != "orbital"):      # after a free-tumbler result: its Sun frame
             self.set_data(scene_data_from_problem(problem, q[0], model))
         else:
             self.view.set_attitude_history(problem.arc.t, q[0], model)

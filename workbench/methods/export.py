@@ -186,6 +186,10 @@ def aem_segment(doc, frame=None, source="result JSON"):
                          f"attitude (the rotation about the Sun line is unobservable); leave --frame out to "
                          f"export it in its own frame {TUMBLER_FRAME}", None, "--frame")
     key = "tumbler" if tumbler else (frame or "gcrs")
+    history = doc.get("attitude_history") if isinstance(doc, dict) else None
+    if tumbler and isinstance(history, dict) and history.get("utc") is None and "utc_nominal" in history:
+        raise InputError("no UTC time tags: the BIRDS telemetry's file name gives no date (an export is "
+                         "named like BIRDS_UGUISU_10_April_2021.csv)", source, "key attitude_history.utc")
     epochs = d.get("attitude_history", "utc")
     if not isinstance(epochs, list) or not all(isinstance(e, str) for e in epochs):
         raise InputError("expected a list of ISO 8601 time tags", source, "key attitude_history.utc")

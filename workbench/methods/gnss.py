@@ -365,6 +365,9 @@ class GnssResult(FitResult):
     axis_fit: np.ndarray
     axis_noise_rad: float
     misclassified: float = float("nan")
+    #: How the covariance was estimated (the problem's :attr:`GnssProblem.sigma_method` at
+    #: the end of this fit: a later fit of the same problem may change the problem's).
+    sigma_method: str = ""
 
     def to_json(self):
         """The result JSON document of ``docs/formats.md`` with the method-G fields."""
@@ -375,7 +378,7 @@ class GnssResult(FitResult):
             "noise_source": p.noise_source,
             "method": "gnss", "gnss_objective": p.objective_kind, "axis_estimator": p.estimator,
             "J_unit": "dimensionless, unit vectors" if p.objective_kind == "axis" else "deviance (-2 log L)",
-            "sigma_method": p.sigma_method,
+            "sigma_method": self.sigma_method,
             "axis_residual_rms_deg": float(np.sqrt(np.mean(ang[p.valid] ** 2))),
             "misclassified_fraction": self.misclassified,
             # the noise floor of the axis residual
@@ -457,7 +460,8 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
         minima=minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
         message=message, problem=problem,
         axis_model_O=antenna_axis_orbital(q[0], problem.axis_B), axis_fit=zeta,
-        axis_noise_rad=float(problem.sigma_axis), misclassified=problem.misclassified(x))
+        axis_noise_rad=float(problem.sigma_axis), misclassified=problem.misclassified(x),
+        sigma_method=problem.sigma_method)
 
 
 def _is_axis_twin(problem, a, b, tol_deg=2.0):

@@ -176,7 +176,9 @@ def _restore_gnss(case, telemetry, d):
     return GnssResult(
         **common, axis_model_O=antenna_axis_orbital(common["q"], problem.axis_B),
         axis_fit=problem.zeta(x[None, :])[0], axis_noise_rad=float(problem.sigma_axis),
-        misclassified=d.number("misclassified_fraction"))
+        misclassified=d.number("misclassified_fraction"),
+        # older results have none
+        sigma_method=d.text("sigma_method") if "sigma_method" in d.doc else "")
 
 
 def _tumbler_value(d, name):

@@ -21,6 +21,7 @@ from workbench.core.orbit import utc_iso
 from workbench.fit.progress import Progress
 from workbench.fit.results import jsonable, parameters_document
 from workbench.fit.statistics import FLOOR_CHI2
+from workbench.io.birds import session_date_from_name
 from workbench.io.case import Parameter, case_to_dict
 from workbench.io.telemetry import BIRDS_QUANTUM_A
 from workbench.methods.tumbler.arcfit import ArcFit, fit_arc
@@ -223,8 +224,11 @@ class TumblerResult:
 
     def utc(self):
         """ISO 8601 UTC time tags of the samples (session epoch + session seconds);
-        None without an epoch. Nominal when :attr:`utc_nominal`."""
+        None without an epoch, or for a BIRDS export whose file name gives no date
+        (its reader's epoch is then a placeholder). Nominal when :attr:`utc_nominal`."""
         if self.session.epoch is None:
+            return None
+        if self.utc_nominal and session_date_from_name(self.session.source or "") is None:
             return None
         return utc_iso(self.session.epoch, self.fit.t + self.fit.t0_s)
 
