@@ -76,13 +76,14 @@ def no_case_read(monkeypatch):
 
 
 def unwritable_folder():
-    """A folder where not even root may create a file (Linux's /sys), or skip."""
+    """A folder where not even root may create a file: Linux's /sys (the project's CI and
+    development machines are Linux; elsewhere the test fails rather than pass unchecked)."""
     try:
         fd, p = tempfile.mkstemp(dir="/sys")
     except OSError:
         return Path("/sys")
     Path(p).unlink()
-    pytest.skip("no read-only folder on this system")
+    pytest.fail("/sys accepts new files here: this test needs a folder no user may write to")
 
 
 # ---------------------------------------------------------------- usage and help

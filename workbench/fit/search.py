@@ -276,12 +276,13 @@ def final_estimate(problem, search, cancel, minimum, stage, on="fit", label=", p
         jac = central_jacobian(problem.raw_residuals, x, steps(pmap))
     final = minimum(problem, x, best.source + (label if de.polish else ""))
     search.minima[0] = final
-    if hasattr(problem, "estimate_covariance"):
+    own = getattr(problem, "estimate_covariance", None)
+    if own is not None:
         # a problem that knows its residuals' structure (degrees of freedom, correlation)
-        cov, corr = problem.estimate_covariance(x, jac, res)
+        cov, corr = own(x, jac, res)
     else:
         cov, corr = covariance(jac, res, pmap.n_free)
-    if not scale_by_residual and not hasattr(problem, "estimate_covariance"):
+    if not scale_by_residual and own is None:
         # a likelihood, not a least-squares fit: the Gauss-Newton information
         # J^T J of the deviance residuals is used unscaled (an approximation
         # of the Fisher information; no residual variance to scale by)
