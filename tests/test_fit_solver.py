@@ -53,3 +53,15 @@ def test_solver_is_scipy_with_the_rule_in_its_callback():
     np.testing.assert_array_equal(run.x, ref.x)
     assert run.J == ref.fun and run.generations == len(best) and run.stopped_by == "converged"
     assert [j for _, j in run.history] == best and run.population.shape == (20, 3)
+
+
+def test_a_population_of_equal_J_runs_on_until_the_rule_or_the_budget_ends_it():
+    # scipy's own convergence test (std of J <= atol + tol * |mean J|) passes for
+    # std exactly 0 when both are 0; the solver's stop belongs to its rule only
+    lo, hi = np.zeros(2), np.ones(2)
+    flat = DESolver(objective=lambda X: np.zeros(len(X)), lower=lo, upper=hi, seed=1, population=8,
+                    stop=StopRule(patience=5, tol=0.0, collapse=False), max_generations=30).solve()
+    assert flat.generations == 30 and flat.stopped_by == "max_generations"
+    ruled = DESolver(objective=lambda X: np.zeros(len(X)), lower=lo, upper=hi, seed=1, population=8,
+                     stop=StopRule(patience=5, tol=1e-9, collapse=False), max_generations=30).solve()
+    assert ruled.generations == 6 and ruled.stopped_by == "converged"

@@ -177,7 +177,10 @@ class DESolver:
             lambda xT: self.objective(xT.T), list(zip(self.lower, self.upper, strict=True)),
             maxiter=self.max_generations, init=init, recombination=self.crossover,
             rng=np.random.default_rng(self.seed), callback=self._callback(ev0), polish=False,
-            tol=0.0, atol=0.0, updating="deferred", vectorized=True,
+            # scipy also stops when std(J) <= atol + tol * |mean J|: with both 0 a
+            # population of equal J (std exactly 0) would end the run outside the
+            # rule, so atol < 0 keeps that test from ever passing
+            tol=0.0, atol=-1.0, updating="deferred", vectorized=True,
             **strategy_options(self.strategy, self.F))
         return DERun(x=np.asarray(res.x), J=float(res.fun), generations=len(self._history),
                      evaluations=self._count() - ev0, history=self._history,
