@@ -53,9 +53,8 @@ def run_de_stage(problem, init, seed, settings, cancel=None, on_generation=None,
        leaves directions the data do not fix and its population never
        collapses;
     3. otherwise the run ends after ``settings.max_generations``
-       generations. scipy's own convergence test is switched off
-       (``tol = atol = 0``: it would stop only on a population of equal
-       costs).
+       generations. scipy's own convergence test is switched off by the
+       solver (``tol = 0``, ``atol < 0``).
 
     Parameters
     ----------
