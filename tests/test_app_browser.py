@@ -10,9 +10,10 @@ What is checked: the page opens with the sample case; a telemetry file is
 uploaded through the file input; Run streams the convergence plot (the
 plot's data source, read in the page, is seen at three or more lengths); the result
 table lists every parameter; Stop ends a second run; a malformed CSV and an
-over-limit file show an error and the page keeps working; two pages fit at
-once, each seen advancing while the other runs, and both end with their
-result. The small fit settings are typed into the widgets.
+over-limit file show an error and the page keeps working. Pages fitting at
+once on one server are tests/test_load.py; Stop on one of two sessions
+leaving the other running is tests/test_app_state.py. The small fit
+settings are typed into the widgets.
 """
 
 import json
@@ -211,82 +212,6 @@ def test_bad_files_show_an_error_and_the_page_keeps_working(page, telemetry_csv)
     assert case.de.max_generations == 20 and case.de.population == FAST["Population"]
     assert case.telemetry_file.name == "aist_upload.csv"
     shot(page, "10_after_errors_run")
-
-
-def _generation(pg):
-    """The generation number in a page's status line, or None when no fit runs."""
-    from playwright.sync_api import TimeoutError as PlaywrightTimeout
-    loc = pg.get_by_text(RUNNING)
-    try:
-        # the line may be replaced (run finished) between the lookup and the read
-        text = loc.first.inner_text(timeout=1000) if loc.count() else ""
-    except PlaywrightTimeout:
-        return None
-    m = re.search(r"generation (\d+)", text)
-    return int(m.group(1)) if m else None
-
-
-def _poll_until_advancing(*pages, timeout):
-    """Poll running pages until each shows a later generation than the first it showed.
-
-    Returns the polled series [(s, generation of each page)], None where a
-    page showed no generation at that poll (its status line is re-rendered
-    between updates, so one poll may miss it); fails with the series if they
-    do not all advance in time.
-    """
-    t0 = time.monotonic()
-    first = [None] * len(pages)
-    seen = []
-    while True:
-        s = (round(time.monotonic() - t0, 2), *map(_generation, pages))
-        seen.append(s)
-        first = [g0 if g0 is not None else g for g0, g in zip(first, s[1:], strict=True)]
-        if all(g is not None and g0 is not None and g > g0 for g, g0 in zip(s[1:], first, strict=True)):
-            return seen
-        assert s[0] < timeout, f"the pages did not all advance in {timeout} s; (s, generations) polled: {seen}"
-        time.sleep(0.2)
-
-
-def _stop_and_see_result(pg):
-    pg.get_by_role("button", name="■ Stop").click()
-    wait_text(pg, re.compile(r"Stopped after \d+ generations"), timeout=60)
-    wait_text(pg, "Stopped by the user", timeout=60)
-
-
-def test_two_pages_fit_at_once_and_both_finish(browser, panel_server, telemetry_csv):
-    # Overlap by construction, not by timing: neither run can end by itself
-    # (100 000 generations, tolerance 0). Both pages are polled until each is
-    # seen advancing while the other runs; B is stopped and shows its result
-    # while A goes on advancing; then A is stopped. (The earlier form let B run
-    # 300 generations to its end: on CI B's first status line showed so late
-    # that B ended within one stall of A's page, and A read 686 before and after.)
-    pages = []
-    for seed in (21, 22):
-        ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-        pg = ctx.new_page()
-        open_app(pg, panel_server["url"])
-        upload(pg, telemetry_csv, re.compile(r"aist_upload\.csv: 69 samples"))
-        fast_settings(pg, Seed=seed, **{"Max generations": 100_000})
-        pages.append((ctx, pg))
-    (_, pa), (_, pb) = pages
-    t0 = time.monotonic()
-    for pg in (pa, pb):
-        pg.get_by_role("button", name="▶ Run fit").click()
-        wait_text(pg, RUNNING, timeout=60)
-    seen = _poll_until_advancing(pa, pb, timeout=180)
-    print(f"both pages advanced: (s, A, B) {seen[0]} -> {seen[-1]}")
-    shot(pb, "11_two_pages_2")
-    _stop_and_see_result(pb)
-    # A is still running, and advances after B ended
-    wait_text(pa, RUNNING, timeout=60)
-    _poll_until_advancing(pa, timeout=60)
-    assert pa.get_by_text(re.compile(r"^(Finished|Stopped) after")).count() == 0
-    _stop_and_see_result(pa)
-    shot(pa, "11_two_pages_1")
-    print(f"two concurrent runs done in {time.monotonic() - t0:.1f} s")
-    for ctx, _ in pages:
-        ctx.close()
-    assert panel_server["proc"].poll() is None
 
 
 def test_gnss_demo_in_the_browser_switch_sky_plot_and_fit(page):

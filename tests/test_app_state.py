@@ -342,6 +342,40 @@ def test_two_sessions_run_at_once_without_sharing_state(telemetry_bytes):
     assert len(ha) == a.result.generations and len(hb) == b.result.generations
 
 
+def _generations_seen(s, deadline_s=120):
+    """Generation of ``s``'s newest progress report, waiting (up to a deadline) for a new one."""
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline:
+        snap = s.drain()
+        if snap.history:
+            return snap.history[-1][0]
+        time.sleep(0.05)
+    raise AssertionError(f"no new generation in {deadline_s} s (status {s.status})")
+
+
+def test_stopping_one_session_leaves_the_other_running_to_its_own_stop(telemetry_bytes):
+    # neither run can end by itself (tolerance 0, no collapse test, 100 000
+    # generations): the order of the checks is set by Stop, not by timing
+    a = FitSession()
+    b = FitSession()
+    for s, seed in ((a, 5), (b, 6)):
+        s.load_bundled("aist-like")
+        s.load_telemetry(telemetry_bytes, "short.csv")
+        _fast_settings(s, seed=seed, max_generations=100_000)
+    a.start()
+    b.start()
+    g_a, g_b = _generations_seen(a), _generations_seen(b)
+    assert _generations_seen(a) > g_a and _generations_seen(b) > g_b      # both advance
+    b.stop()
+    assert b.wait(60) and b.status == "cancelled" and b.result.cancelled
+    assert a.running
+    g_a = _generations_seen(a)
+    assert _generations_seen(a) > g_a and a.running                      # A goes on after B ended
+    a.stop()
+    assert a.wait(60) and a.status == "cancelled"
+    assert a.result.case.de.seed == 5 and b.result.case.de.seed == 6
+
+
 def test_run_without_telemetry_or_free_parameters_is_refused(session):
     session.telemetry = None
     with pytest.raises(InputError, match="no telemetry"):
