@@ -1,13 +1,29 @@
 """Are the reported sigmas honest? Spread of estimates over noise draws.
 
-Method S (default): simulates the sample case's truth with N independent
-noise draws (0.01 A), fits each with the full default reconstruction (DE +
-restarts + polish), and compares, per parameter, the standard deviation of
-the estimates around the truth with the median reported 1-sigma. Honest
-sigmas give a ratio near 1 (for N = 20 the ratio's own 2-sigma band is about
-0.7..1.3).
+Method S (default): the truth of the sample case ``data/aist-like``
+simulated N times (``workbench.simulation.simulate``, 0.01 A noise, seeds
+``seed .. seed + N - 1``), each draw fitted
 
-    python benchmarks/sigma_honesty.py --draws 20
+* ``--start truth`` (default): by the library's own final polish and
+  covariance (``workbench.fit.search.final_estimate``, 40 evaluations on the
+  raw samples) started at the truth: the local estimator whose covariance
+  is reported, without the search;
+* ``--start search``: by the full default reconstruction (DE, restarts,
+  Sun-line scan, polish); a draw whose search ends in another minimum shows
+  up as an outlier.
+
+Per free parameter it reports ``std(estimate - truth) / rms(sigma)``, the
+RMS error over the median sigma, and the same with the noise taken as the
+simulated 0.01 A instead of estimated from the residuals, each with its
+95 % interval from the chi-square law of the sample variance; and the
+Mahalanobis distance ``e^T C^-1 e`` of the 10 parameters (chi-square with
+10 dof if C is right).
+
+    python benchmarks/sigma_honesty.py --draws 500 --out benchmarks/results/sigma-solar
+        # about 11 min on this 2-core machine under load
+    python benchmarks/sigma_honesty.py --draws 50 --start search \
+        --out benchmarks/results/sigma-solar/search
+    python benchmarks/sigma_honesty.py --from-rows benchmarks/results/sigma-solar/rows.parquet
 
 Method G (``--method gnss``): the truth of ``data/gnss-demo`` simulated N
 times (``workbench.simulation.simulate_gnss``) and each log fitted by the
@@ -38,6 +54,7 @@ import argparse
 import datetime
 import math
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -51,13 +68,18 @@ sys.path.insert(0, str(ROOT))
 
 from workbench.campaign.draws import perturb_axes  # noqa: E402
 from workbench.core.frames import wrap_angle  # noqa: E402
-from workbench.fit.polish import polish  # noqa: E402
-from workbench.fit.statistics import covariance  # noqa: E402
+from workbench.fit.polish import polish, steps  # noqa: E402
+from workbench.fit.search import Search, final_estimate  # noqa: E402
+from workbench.fit.statistics import central_jacobian, covariance  # noqa: E402
 from workbench.io.case import PARAMETERS, load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
 from workbench.methods import build_gnss_problem, reconstruct  # noqa: E402
+from workbench.methods.solar import build_problem, solar_minimum  # noqa: E402
 from workbench.simulation import simulate, simulate_gnss  # noqa: E402
 
+SOLAR_CASE = ROOT / "data" / "aist-like" / "case.toml"
+#: The simulated current noise of method S, A (the case's own ``noise_sigma_a``).
+SOLAR_NOISE_A = 0.01
 GNSS_CASE = ROOT / "data" / "gnss-demo" / "case.toml"
 GNSS_VARIANTS = ("axis-noise", "cone", "lsq", "visibility")
 #: 1-sigma of the axis-noise variant's rotation: the published 3 sigma = 15 deg.
@@ -69,31 +91,120 @@ AXIS_NOISE_DEG = 5.0
 SIGMAS = ("sigma", "sigma_before", "sigma_iid_2dof")
 
 
-def solar(a):
-    case = load_case(ROOT / "data" / "aist-like" / "case.toml")
-    errs, sigs, floors = [], [], 0
-    for i in range(a.draws):
-        sim = simulate(case, seed=a.seed + i, noise_sigma=0.01)
-        tel = Telemetry(t_s=sim.t_s, currents=sim.currents, columns=sim.columns, epoch=sim.epoch,
-                        source=f"draw {i}")
-        res = reconstruct(case, telemetry=tel)
-        floors += res.floor_reached
-        e = np.array([res.values[n] - case.truth[n] for n in res.names])
-        for j, n in enumerate(res.names):
-            if n in ("psi", "phi"):
-                e[j] = wrap_angle(e[j])
-        errs.append(e)
-        sigs.append([res.sigma[n] for n in res.names])
-        print(f"draw {i:2d}: chi2 {res.chi2:.2f} " + " ".join(
-            f"{n} {e[j] / res.sigma[n]:+.2f}" for j, n in enumerate(res.names)), flush=True)
-    errs, sigs = np.array(errs), np.array(sigs)
-    print(f"{a.draws} draws, noise floor reached in {floors}")
-    print(f"{'parameter':<8} {'spread':>12} {'median sigma':>14} {'ratio':>7}  unit (case file)")
-    for j, n in enumerate(res.names):
+def solar_draw(args):
+    """One method-S draw: the rows (one per free parameter) of its fit."""
+    draw, seed, start = args
+    case = load_case(SOLAR_CASE)
+    sim = simulate(case, seed=seed + draw, noise_sigma=SOLAR_NOISE_A)
+    tel = Telemetry(t_s=sim.t_s, currents=sim.currents, columns=sim.columns, epoch=sim.epoch,
+                    source=f"draw {draw}")
+    t0 = time.perf_counter()
+    pr = build_problem(case, tel)
+    x_true = pr.pmap.vector(case.truth)
+    if start == "truth":
+        # the library's own final polish and covariance, started at the truth
+        search = Search(minima=[solar_minimum(pr, x_true, "truth")], history=[], generations=0,
+                        message="", report=lambda *_: None)
+        est = final_estimate(pr, search, threading.Event(), solar_minimum, "polish", on="raw")
+        x, jac, res, cov, chi2_red = est.x, est.jac, est.res, est.cov, est.final.chi2
+    else:
+        fit = reconstruct(case, problem=pr)
+        x = fit.x
+        sig = np.array([fit.sigma[n] for n in fit.names])
+        cov = fit.correlation * np.outer(sig, sig)
+        res = pr.raw_residuals(x[None, :])[0]
+        jac = central_jacobian(pr.raw_residuals, x, steps(pr.pmap))
+        chi2_red = fit.chi2
+    n_free = pr.pmap.n_free
+    # the covariance with the noise given, not estimated from the residuals
+    s2 = float(res @ res) / (len(res) - n_free)
+    c_given = cov * SOLAR_NOISE_A ** 2 / s2
+    e = x - x_true
+    for j, n in enumerate(pr.pmap.free):
+        if n in ("psi", "phi"):
+            e[j] = wrap_angle(e[j])
+    d2 = float(e @ np.linalg.solve(cov, e))
+    d2_given = float(e @ np.linalg.solve(c_given, e))
+    # the Gauss-Newton step left at the end, in sigmas: ~0 when the polish has converged
+    gn = np.linalg.lstsq(jac, -res, rcond=None)[0] / np.sqrt(np.diag(cov))
+    wall = time.perf_counter() - t0
+    return [{"start": start, "draw": draw, "noise_seed": seed + draw, "parameter": n, "error_si": float(e[j]),
+             "sigma": float(math.sqrt(cov[j, j])), "sigma_given": float(math.sqrt(c_given[j, j])),
+             "mahalanobis": d2, "mahalanobis_given": d2_given, "chi2_reduced": chi2_red,
+             "s_over_given": math.sqrt(s2) / SOLAR_NOISE_A, "gn_step_max": float(np.max(np.abs(gn))),
+             "n_points": len(res), "n_free": n_free, "wall_s": round(wall, 3)}
+            for j, n in enumerate(pr.pmap.free)]
+
+
+def solar_summary(rows, draws, seed, wall, command):
+    """The summary (markdown) of the method-S rows."""
+    took = f", {wall / 60:.1f} min on 2 processes" if math.isfinite(wall) else ""
+    start = rows[0]["start"]
+    how = ("the library's final polish (`final_estimate`: 40 evaluations on the raw samples) started "
+           "at the truth, and its covariance" if start == "truth" else
+           "the full default reconstruction (DE, restarts, Sun-line scan, polish)")
+    first = [r for r in rows if r["parameter"] == rows[0]["parameter"]]
+    k = int(first[0]["n_free"])
+    d2 = np.array([r["mahalanobis"] for r in first])
+    d2g = np.array([r["mahalanobis_given"] for r in first])
+    s = np.array([r["s_over_given"] for r in first])
+    lines = [f"# Sigma honesty, method S: {draws} draws, seed {seed}{took}", "",
+             f"    {command}", "",
+             f"`data/aist-like` simulated {draws} times (`simulate`, noise {SOLAR_NOISE_A} A, seeds "
+             f"{seed}..{seed + draws - 1}); each fitted by {how}.", "",
+             "ratio = spread / sigma with its [95 % interval] from the chi-square law of the sample "
+             "variance (the sigma taken as exact). `std / rms sigma`: the standard deviation of "
+             "estimate - truth (ddof = 1) over the RMS of the reported sigmas; `RMS / median sigma`: "
+             "the RMS of estimate - truth over the median reported sigma (as for method G); "
+             "`given noise`: the sigma with the noise taken as the simulated 0.01 A instead of "
+             "estimated from the residuals.", "",
+             f"Residual scale s / 0.01 A: median {np.median(s):.3f} (range {s.min():.3f}-{s.max():.3f}); "
+             f"reduced chi-square: median {np.median([r['chi2_reduced'] for r in first]):.3f}; "
+             f"largest Gauss-Newton step left after the polish: "
+             f"{max(r['gn_step_max'] for r in first):.1e} sigma; Mahalanobis distance "
+             f"over its expectation {k}: mean {np.mean(d2) / k:.2f}, median "
+             f"{np.median(d2) / chi2.ppf(0.5, k):.2f} (over the chi-square median), "
+             f"with the given noise: mean {np.mean(d2g) / k:.2f}, median {np.median(d2g) / chi2.ppf(0.5, k):.2f}", "",
+             "| parameter | unit | RMS error | bias / std | rms sigma | std / rms sigma | "
+             "RMS / median sigma | std / rms sigma, given noise |",
+             "|---|---|---|---|---|---|---|---|"]
+    for n in dict.fromkeys(r["parameter"] for r in rows):
+        pr = [r for r in rows if r["parameter"] == n]
+        e = np.array([r["error_si"] for r in pr])
         f = PARAMETERS[n].to_si
-        spread = math.sqrt(np.mean(errs[:, j] ** 2))
-        med = float(np.median(sigs[:, j]))
-        print(f"{n:<8} {spread / f:12.4g} {med / f:14.4g} {spread / med:7.2f}  {PARAMETERS[n].unit}")
+        sig = np.array([r["sigma"] for r in pr])
+        cells = [ratio_interval(e, sig, about_truth=False, sigma_stat="rms"),
+                 ratio_interval(e, sig, about_truth=True),
+                 ratio_interval(e, np.array([r["sigma_given"] for r in pr]), about_truth=False, sigma_stat="rms")]
+        lines.append(f"| {n} | {PARAMETERS[n].unit} | {math.sqrt(np.mean(e ** 2)) / f:.4g} | "
+                     f"{np.mean(e) / np.std(e, ddof=1):+.2f} | {math.sqrt(np.mean(sig ** 2)) / f:.4g} | "
+                     + " | ".join(f"{r:.2f} [{lo:.2f}, {hi:.2f}]" for r, lo, hi in cells) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def solar(a):
+    t0 = time.perf_counter()
+    tasks = [(i, a.seed, a.start) for i in range(a.draws)]
+    rows = []
+    with ProcessPoolExecutor(max_workers=max(1, min(a.workers, 2))) as ex:
+        for k, r in enumerate(ex.map(solar_draw, tasks)):
+            rows += r
+            if (k + 1) % 10 == 0:
+                print(f"{k + 1} draws, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    command = (f"python benchmarks/sigma_honesty.py --draws {a.draws} --seed {a.seed} --start {a.start}"
+               + (f" --out {a.out}" if a.out else ""))
+    write(rows, a.out, solar_summary(rows, a.draws, a.seed, time.perf_counter() - t0, command))
+
+
+def write(rows, out, text):
+    """Print the summary; with ``out``, write it and the rows there."""
+    print(text)
+    if out:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame(rows).to_parquet(out / "rows.parquet", index=False)
+        (out / "summary.md").write_text(text + "\n")
 
 
 def gnss_draw(args):
@@ -152,18 +263,20 @@ def gnss_draw(args):
     return rows
 
 
-def ratio_interval(errors, sigmas, about_truth=True, level=0.95):
-    """``spread(errors) / median(sigmas)`` with its ``level`` interval.
+def ratio_interval(errors, sigmas, about_truth=True, level=0.95, sigma_stat="median"):
+    """``spread(errors) / median(sigmas)`` (or their RMS) with its ``level`` interval.
 
     The spread is the RMS of the errors about the truth (``about_truth``;
     ``N s^2 / sigma^2 ~ chi2(N)`` for unbiased Gaussian errors) or their
     standard deviation (ddof = 1, ``(N - 1) s^2 / sigma^2 ~ chi2(N - 1)``);
-    the interval is that chi-square law's, the median sigma taken as exact.
+    the interval is that chi-square law's, the median (``sigma_stat``
+    "median") or RMS ("rms") sigma taken as exact.
     """
     n = len(errors)
     dof = n if about_truth else n - 1
     spread = math.sqrt(np.mean(np.square(errors))) if about_truth else np.std(errors, ddof=1)
-    r = float(spread / np.median(sigmas))
+    ref = np.median(sigmas) if sigma_stat == "median" else math.sqrt(np.mean(np.square(sigmas)))
+    r = float(spread / ref)
     lo = r * math.sqrt(dof / chi2.ppf(0.5 + level / 2, dof))
     hi = r * math.sqrt(dof / chi2.ppf(0.5 - level / 2, dof))
     return r, lo, hi
@@ -231,20 +344,19 @@ def gnss(a):
     command = ("python benchmarks/sigma_honesty.py --method gnss " +
                f"--draws {a.draws} --seed {a.seed} --variants {' '.join(a.variants)} --max-nfev {a.max_nfev}"
                + (f" --out {a.out}" if a.out else ""))
-    text = gnss_summary(rows, a.draws, a.seed, time.perf_counter() - t0, command)
-    print(text)
-    if a.out:
-        out = Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame(rows).to_parquet(out / "rows.parquet", index=False)
-        (out / "summary.md").write_text(text + "\n")
+    write(rows, a.out, gnss_summary(rows, a.draws, a.seed, time.perf_counter() - t0, command))
 
 
-def gnss_from_rows(a):
-    """The summary again from committed rows (no fits)."""
+def from_rows(a):
+    """The summary again from committed rows (no fits); the method from the columns."""
     rows = pd.read_parquet(a.from_rows).to_dict("records")
     draws = len({r["draw"] for r in rows})
-    print(gnss_summary(rows, draws, a.seed, math.nan, f"python benchmarks/sigma_honesty.py --from-rows {a.from_rows}"))
+    command = f"python benchmarks/sigma_honesty.py --from-rows {a.from_rows}"
+    if "variant" in rows[0]:
+        print(gnss_summary(rows, draws, a.seed, math.nan, command))
+    else:
+        seed = min(r["noise_seed"] - r["draw"] for r in rows)
+        print(solar_summary(rows, draws, seed, math.nan, command))
 
 
 def main():
@@ -254,13 +366,15 @@ def main():
     ap.add_argument("--seed", type=int, default=500)
     ap.add_argument("--variants", nargs="+", choices=GNSS_VARIANTS, default=list(GNSS_VARIANTS),
                     help="method G only")
-    ap.add_argument("--workers", type=int, default=2, help="method G only: processes (at most 2)")
+    ap.add_argument("--start", choices=("truth", "search"), default="truth",
+                    help="method S only: polish from the truth, or the full reconstruction")
+    ap.add_argument("--workers", type=int, default=2, help="processes (at most 2)")
     ap.add_argument("--max-nfev", type=int, default=40, help="method G only: polish evaluations")
-    ap.add_argument("--out", help="method G only: directory for rows.parquet and summary.md")
-    ap.add_argument("--from-rows", help="method G only: print the summary of a rows.parquet, no fits")
+    ap.add_argument("--out", help="directory for rows.parquet and summary.md")
+    ap.add_argument("--from-rows", help="print the summary of a rows.parquet, no fits")
     a = ap.parse_args()
     if a.from_rows:
-        gnss_from_rows(a)
+        from_rows(a)
     else:
         (gnss if a.method == "gnss" else solar)(a)
 

@@ -2,7 +2,9 @@
 degrees of freedom of unit-vector residuals, and the Newey-West sandwich
 estimator on an AR(1) series.
 
-Truths used: the chi-square law of a residual variance with known Gaussian
+Truths used: the exact covariance ``sigma^2 (X^T X)^-1`` of a Gaussian linear
+model and the chi-square law of its residual variance, over seeded noise
+draws, and the chi-square law of a residual variance with known Gaussian
 noise (Press et al., Numerical Recipes, ch. 15); the autocovariance
 ``gamma_l = s_e^2 rho^l / (1 - rho^2)`` of an AR(1) process and its long-run
 variance ``sum_l gamma_l = gamma_0 (1 + rho) / (1 - rho)`` (Hamilton, Time
@@ -51,6 +53,35 @@ def _axis_fit(n, sigma_rad, seed):
     sol = least_squares(lambda b: resid(b[None])[0], np.zeros(2), xtol=1e-14, ftol=1e-14)
     jac = central_jacobian(resid, sol.x, np.full(2, 1e-6))
     return jac, resid(sol.x[None])[0]
+
+
+def test_covariance_of_a_linear_model_matches_the_spread_over_noise_draws():
+    # Truth: for y = X b + e, e ~ N(0, s^2) i.i.d., the least-squares estimate has
+    # cov(b) = s^2 (X^T X)^-1 exactly, and s^2 = |r|^2 / (n - p) is unbiased with
+    # (n - p) s^2 / s_true^2 ~ chi2(n - p) (Gauss-Markov; Press et al., Numerical
+    # Recipes, sec. 15.4). Over D draws the mean of the reported variances is then
+    # chi2(D (n - p)) / (D (n - p)) times the exact one, and the squared errors
+    # of b_j over its exact sigma sum to chi2(D): both within their 99.9 %
+    # intervals. Dividing by n instead of n - p (5 of 40 here) would put the
+    # variances 12.5 % low, far outside the first interval (+-2.5 %).
+    rng = np.random.default_rng(5)
+    n, p, s, D = 40, 5, 0.2, 1000
+    X = np.column_stack([np.ones(n), rng.normal(size=(n, p - 1))])
+    b_true = rng.normal(size=p)
+    exact = s ** 2 * np.diag(np.linalg.inv(X.T @ X))
+    var, err = np.empty((D, p)), np.empty((D, p))
+    for d in range(D):
+        y = X @ b_true + rng.normal(0.0, s, n)
+        b = np.linalg.lstsq(X, y, rcond=None)[0]
+        cov, _ = covariance(X, X @ b - y, p)
+        var[d], err[d] = np.diag(cov), b - b_true
+    dof = D * (n - p)
+    lo, hi = chi2.ppf([0.0005, 0.9995], dof) / dof
+    ratio = var.mean(axis=0) / exact
+    assert np.all((lo < ratio) & (ratio < hi)), (ratio, lo, hi)
+    lo, hi = chi2.ppf([0.0005, 0.9995], D)
+    z2 = np.sum(err ** 2 / exact, axis=0)
+    assert np.all((lo < z2) & (z2 < hi)), (z2, lo, hi)
 
 
 def test_unit_vector_residuals_have_two_degrees_of_freedom():
