@@ -85,7 +85,8 @@ def test_reported_sigmas_match_the_spread_over_noise_draws(case):
     # reported). With honest covariances C the Mahalanobis distance
     # e^T C^-1 e of each draw is chi-square with 10 dof, so the sum over 12
     # draws is chi-square with 120 dof: mean 120, and [76, 173] holds it with
-    # 99.9 % probability. (benchmarks/sigma_honesty.py runs full DE fits.)
+    # 99.9 % probability. (benchmarks/sigma_honesty.py measures it per parameter over
+    # 500 draws, and over full fits with --start search.)
     d2 = []
     for seed in range(12):
         sim = simulate(case, seed=100 + seed, noise_sigma=0.01)
