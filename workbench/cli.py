@@ -239,6 +239,25 @@ class _ProgressLine:
             sys.stderr.write("\n")
 
 
+def ambiguity_rows(report):
+    """The rows of ``workbench reconstruct``'s table on the solutions that fit as well
+    (none without ambiguous partners): a heading with the test, one row per partner."""
+    from workbench.fit.ambiguity import HEADLINE
+
+    if not report or not report.get("partners"):
+        return []
+    rows = [f"{HEADLINE} (Delta chi-square below {report['threshold_delta_chi2']:.2f}, the "
+            f"{100 * report['level']:g} % point of chi-square with {report['dof']} degree"
+            f"{'' if report['dof'] == 1 else 's'} of freedom):",
+            f"  {'partner':<60} {'dchi2':>6} {'angle deg':>9} {'|w| deg/s':>10}  rate differences deg/s"]
+    for p in report["partners"]:
+        d, w = p["differ"], p["agree"]["omega_norm_deg_s"]
+        src = p["source"] if len(p["source"]) <= 60 else p["source"][:57] + "..."
+        rows.append(f"  {src:<60} {p['delta_chi2']:>6.2f} {d['attitude_deg']:>9.1f} {w[1]:>10.4f}  "
+                    + ", ".join(f"{v:+.4f}" for v in d["rate_difference_deg_s"]))
+    return rows
+
+
 def format_result(result):
     """The parameter table printed by ``workbench reconstruct``."""
     from workbench.methods import method_of_result
@@ -270,6 +289,7 @@ def format_result(result):
         m = result.minima[1]
         unit = f" {method.J_unit}" if method.J_unit else ""
         rows.append(f"runner-up minimum: J = {m.J_raw:.6g}{unit} (reduced chi-square {m.chi2:.2f}), {m.source}")
+    rows.extend(ambiguity_rows(getattr(result, "ambiguities", None)))
     rows.append(result.message)
     return "\n".join(rows)
 

@@ -108,6 +108,9 @@ class FitResult:
         One line: the verdict and any ambiguity to know about.
     problem : object
         The problem fitted.
+    ambiguities : dict or None
+        The solutions the data cannot tell apart from this one
+        (:func:`workbench.fit.ambiguity.ambiguity_report`); None when not evaluated.
     """
 
     case: object
@@ -132,6 +135,7 @@ class FitResult:
     cancelled: bool = False
     message: str = ""
     problem: object = None
+    ambiguities: dict | None = None
 
     @property
     def q0(self):
@@ -165,6 +169,7 @@ class FitResult:
                         "angle_from_best_deg": math.degrees(float(quaternion_distance(self.q[0], m.q0))),
                         "values": {n: float(v) for n, v in zip(self.names, m.x, strict=True)}}
                        for m in self.minima[1:]],
+            "ambiguities": self.ambiguities,
             "attitude_history": self._history_document(),
             "workbench_version": __version__,
             "seed": self.case.de.seed,

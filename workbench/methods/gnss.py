@@ -29,6 +29,7 @@ from workbench.core.sensors import (
     tracking_probability,
     visible,
 )
+from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import attitude_to_params, full_attitude_box, initial_quaternion, rotations_about
 from workbench.fit.results import FitResult, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
@@ -401,6 +402,37 @@ def gnss_minimum(problem, x, source):
     return Minimum(x=np.array(x), J=J, J_raw=J, chi2=problem.axis_chi2(x), q0=q0, source=source)
 
 
+def gnss_candidate(problem, x, source):
+    """A :class:`~workbench.fit.ambiguity.Candidate` of the ambiguity report at ``x``.
+
+    ``chi2``: for the axis objective ``J / (sigma^2 / 2)``, with ``sigma`` the
+    expected axis error of the fit (:attr:`GnssProblem.sigma_axis`) shared
+    by the two tangent components of each axis residual; for the visibility
+    objective the deviance ``J = -2 log L`` itself. The kept direction is
+    the antenna axis in the orbital frame at the log epochs (``antenna_axis_O``).
+    """
+    x = np.asarray(x, dtype=float)
+    zeta = problem.zeta(x[None, :])
+    J = float(problem.objective(x[None, :])[0])
+    if problem.objective_kind == "axis":
+        chi2 = J / max(problem.sigma_axis ** 2 / 2.0, 1e-300) if math.isfinite(problem.sigma_axis) else math.nan
+    else:
+        chi2 = J
+    q, w = problem.histories(x[None, :])
+    v = problem.pmap.values(x)
+    return Candidate(source=source, chi2=chi2, J=J, q0=q[0, 0], omega0_B=w[0, 0],
+                     values={n: v[n] for n in problem.pmap.free}, kept={"antenna_axis_O": zeta[0]})
+
+
+def gnss_ambiguities(problem, x, minima):
+    """The ambiguity report of a method-G fit at ``x``: its exact twin
+    (:func:`axis_twin`, already among ``minima``) and the other distinct minima."""
+    best = gnss_candidate(problem, x, "best")
+    noise = ("expected axis error of the fit (parametric bootstrap), shared by two components per epoch"
+             if problem.objective_kind == "axis" else "none: the deviance is -2 log L")
+    return ambiguity_report(best, [gnss_candidate(problem, m.x, m.source) for m in minima[1:]], noise=noise)
+
+
 def axis_rotations(problem, x):
     """Candidates: ``x`` turned about the antenna axis at t0, which the axis series fixes
     no better than sunlight fixes the Sun line (``docs/design.md``, section 8)."""
@@ -439,6 +471,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     if xt is not None:
         minima.insert(1, gnss_minimum(problem, xt, "the best solution turned 180 deg about the antenna axis"
                                       + twin_note))
+    ambiguities = None if cancel.is_set() else gnss_ambiguities(problem, x, minima)
     evaluations = problem.evaluations - ev0
     q, w = problem.histories(x[None, :])
     zeta = problem.zeta(x[None, :])[0]
@@ -458,7 +491,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
         chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
         evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
-        message=message, problem=problem,
+        message=message, problem=problem, ambiguities=ambiguities,
         axis_model_O=antenna_axis_orbital(q[0], problem.axis_B), axis_fit=zeta,
         axis_noise_rad=float(problem.sigma_axis), misclassified=problem.misclassified(x),
         sigma_method=problem.sigma_method)

@@ -139,6 +139,14 @@ def _minima(d, pmap, x, J, chi2):
     return out
 
 
+def _ambiguities(d):
+    """The saved ambiguity report as saved (a dict), or None (older results have none)."""
+    a = d.doc.get("ambiguities")
+    if a is not None and not isinstance(a, dict):
+        d.fail("ambiguities", "expected a table")
+    return a
+
+
 def _common(d, problem):
     """The fields of :class:`~workbench.fit.results.FitResult` from the document,
     the motion from the model at the saved estimate."""
@@ -153,7 +161,7 @@ def _common(d, problem):
         generations=d.integer("generations"), evaluations=d.integer("evaluations"),
         wall_s=d.number("wall_s"), history=_history(d), minima=_minima(d, pmap, x, J, chi2),
         t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=d.flag("cancelled"), message=d.text("message"),
-        problem=problem)
+        problem=problem, ambiguities=_ambiguities(d))
 
 
 def _restore_solar(case, telemetry, d):
@@ -222,8 +230,10 @@ def _restore_tumbler(case, telemetry, d):
                                   generations=sd.integer("generations"), J=sd.number("J"), rms_a=sd.number("rms_a")))
     fit = arc_fit_at(problem, v, sigma, None, stages, d.number("wall_s"))
     fit.evaluations = d.integer("evaluations")
-    return tumbler_result(case, session, problem, fit, wall_s=d.number("wall_s"), cancelled=d.flag("cancelled"),
-                          message=d.text("message"), history=_history(d))
+    res = tumbler_result(case, session, problem, fit, wall_s=d.number("wall_s"), cancelled=d.flag("cancelled"),
+                         message=d.text("message"), history=_history(d))
+    res.ambiguities = _ambiguities(d)
+    return res
 
 
 #: Method name -> ``restore(case, telemetry, doc)``; a method not listed keeps its saved numbers only.

@@ -26,9 +26,11 @@ from workbench.core.arc import arc_grid, prepare_arc
 from workbench.core.environment import check_arc_epoch
 from workbench.core.errors import InputError
 from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia, model_currents
-from workbench.core.frames import euler_from_quaternion, quaternion_distance, wrap_angle
+from workbench.core.frames import attitude_matrix, euler_from_quaternion, quaternion_distance, wrap_angle
 from workbench.core.sensors import panel_currents_batch
+from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import initial_quaternion, rotations_about
+from workbench.fit.polish import polish
 from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
 from workbench.fit.statistics import FLOOR_CHI2
@@ -37,6 +39,15 @@ from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
 
 #: Angles tried about the Sun line at t0 (``docs/design.md``, section 8).
 SUN_LINE_STEP_DEG = ROTATION_STEP_DEG
+
+#: The best fit's Sun-line partners of the ambiguity report: turned by
+#: multiples of this angle (deg) about the Sun line at t0.
+SUN_LINE_PARTNER_STEP_DEG = 90.0
+
+#: Function evaluations of the brief polish of each Sun-line partner: enough
+#: for the rates to follow the turned attitude on a near-exact family, too few
+#: to wander off to another minimum.
+PARTNER_NFEV = 10
 
 
 # --------------------------------------------------------------------------
@@ -422,6 +433,54 @@ def solar_minimum(problem, x, source):
     return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=problem.chi2(r), q0=q0, source=source)
 
 
+def solar_candidate(problem, x, source, sigma):
+    """A :class:`~workbench.fit.ambiguity.Candidate` of the ambiguity report at ``x``.
+
+    ``chi2`` is ``sum (r / sigma_k)^2`` over the raw samples with the noise
+    ``sigma`` (k,) of the best fit; the kept direction is the Sun in body
+    axes at the sunlit grid times (``sun_B``), which is all direct sunlight
+    fixes (``docs/design.md``, section 8).
+    """
+    x = np.asarray(x, dtype=float)
+    r = problem.raw_currents(x[None, :])[0] - problem.y_raw
+    q, w = problem.histories(x[None, :])
+    lit = problem.arc.illum > 0.5
+    sun_B = np.einsum("nij,nj->ni", attitude_matrix(q[0][lit]), problem.arc.sun_O[lit])
+    v = problem.pmap.values(x)
+    return Candidate(source=source, chi2=float(np.nansum((r / sigma[None, :]) ** 2)), J=float(np.nansum(r * r)),
+                     q0=q[0, 0], omega0_B=w[0, 0], values={n: v[n] for n in problem.pmap.free},
+                     kept={"sun_B": sun_B})
+
+
+def sun_line_partners(problem, x, step_deg=SUN_LINE_PARTNER_STEP_DEG, nfev=PARTNER_NFEV):
+    """The Sun-line family of ``x``: its t0 attitude turned about the Sun line by
+    each multiple of ``step_deg`` (same rates), each polished briefly on the raw samples.
+
+    Without albedo and magnetic torque the turn changes no direct current and
+    only the gravity-gradient torque tells the turned motions apart
+    (``docs/design.md``, section 8). Returns a list of ``(x, label)``; empty
+    unless the three angles are free over their whole ranges.
+    """
+    cands = sun_line_rotations(problem, x, step_deg=step_deg)[1:]
+    return [(polish(problem, c, on="raw", max_nfev=nfev)[0],
+             f"the best solution turned {(i + 1) * step_deg:.0f} deg about the Sun line, polished")
+            for i, c in enumerate(cands)]
+
+
+def solar_ambiguities(problem, x, minima, residuals):
+    """The ambiguity report of a method-S fit at ``x`` (:func:`~workbench.fit.ambiguity.ambiguity_report`).
+
+    Candidates: the Sun-line partners of ``x`` (:func:`sun_line_partners`)
+    and the other distinct minima of the search; ``residuals`` (m, k) of
+    ``x`` give the noise (:meth:`Problem.effective_noise`) every chi-square uses.
+    """
+    sigma = problem.effective_noise(residuals)
+    best = solar_candidate(problem, x, "best", sigma)
+    cands = [solar_candidate(problem, xp, label, sigma) for xp, label in sun_line_partners(problem, x)]
+    cands += [solar_candidate(problem, m.x, m.source, sigma) for m in minima[1:]]
+    return ambiguity_report(best, cands, noise=f"per-panel noise sigma of the best fit ({problem.noise_source})")
+
+
 def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, problem=None):
     """Reconstruct the attitude motion from solar-panel currents (method S).
 
@@ -460,6 +519,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     floor = final.chi2 < FLOOR_CHI2
     model_raw = problem.raw_currents(x[None, :])[0]
     model_grid = problem.grid_currents(x[None, :])[0]
+    ambiguities = None if cancel.is_set() else solar_ambiguities(problem, x, search.minima,
+                                                                  model_raw - problem.y_raw)
     message = search.message or (
         "fit reached the noise floor" if floor else
         f"fit did NOT reach the noise floor (reduced chi-square {final.chi2:.2f} >= "
@@ -470,7 +531,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
         evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
-        message=message, problem=problem,
+        message=message, problem=problem, ambiguities=ambiguities,
         J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
         n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
         noise_sigma=problem.effective_noise(model_raw - problem.y_raw),

@@ -37,6 +37,7 @@ from workbench import campaign
 from workbench.core.errors import InputError
 from workbench.core.forward import attitude_at
 from workbench.core.frames import attitude_matrix, euler_from_quaternion, wrap_angle
+from workbench.fit.ambiguity import HEADLINE, ambiguity_line
 from workbench.io.atomic import write_text_atomic
 from workbench.io.case import PARAMETERS, TUMBLER_PARAMETERS
 from workbench.methods.registry import GNSS, TUMBLER, method_of_result
@@ -399,15 +400,41 @@ def quality_html(result):
 
 
 def summary_html(result):
-    """An HTML table of the parameters and the fit quality (with the status warning)."""
+    """An HTML table of the parameters and the fit quality (with the status warning
+    and the solutions that fit as well)."""
     psi, alpha, phi = (math.degrees(a) for a in result.euler)
     wn = math.degrees(float(np.linalg.norm(result.omega_B[0])))
     return (
         status_warning_html(result) + parameter_table_html(result) +
         f"<p>Euler angles at t0: psi {psi:.3f} deg, alpha {alpha:.3f} deg, phi {phi:.3f} deg; "
-        f"|w| {wn:.4f} deg/s</p>" + quality_html(result) +
+        f"|w| {wn:.4f} deg/s</p>" + quality_html(result) + ambiguity_html(result) +
         f"<p>{result.generations} generations, {result.evaluations} evaluations, "
         f"{result.wall_s:.1f} s.</p>")
+
+
+def ambiguity_html(result):
+    """The solutions the data cannot tell apart from the fit ("" when none): a line
+    "Another solution fits as well: ..." and a short table of the partners
+    (``ambiguities`` of the result JSON, ``docs/formats.md``)."""
+    report = getattr(result, "ambiguities", None)
+    line = ambiguity_line(report)
+    if not line:
+        return ""
+    th = "".join(f"<th style='text-align:left;padding-right:10px'>{h}</th>" for h in (
+        "partner", "&Delta;&chi;<sup>2</sup>", "attitude away (deg)", "|w| (deg/s)",
+        "rate differences (deg/s)", "kept direction, largest angle (deg)"))
+    rows = []
+    for p in report["partners"]:
+        d, a = p["differ"], p["agree"]
+        kept = "; ".join(f"{html.escape(k[:-len('_max_angle_deg')])} {v:.2g}" for k, v in a.items()
+                         if k.endswith("_max_angle_deg"))
+        cells = (html.escape(p["source"]), f"{p['delta_chi2']:.3g}", f"{d['attitude_deg']:.1f}",
+                 f"{a['omega_norm_deg_s'][1]:.4f} (best {a['omega_norm_deg_s'][0]:.4f})",
+                 ", ".join(f"{v:+.4f}" for v in d["rate_difference_deg_s"]), kept)
+        rows.append("<tr>" + "".join(f"<td style='padding-right:10px'>{c}</td>" for c in cells) + "</tr>")
+    return (f"<div class='wb-ambiguities'><p><b>{HEADLINE}:</b> "
+            f"{html.escape(report['test'])} (below {report['threshold_delta_chi2']:.2f}).</p>"
+            f"<table style='border-collapse:collapse;font-size:12px'><tr>{th}</tr>{''.join(rows)}</table></div>")
 
 
 def _gnss_quality_html(result, status):

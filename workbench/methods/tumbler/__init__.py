@@ -74,9 +74,11 @@ from workbench.methods.tumbler.compare import (
     attitude_error_deg,
     invariants,
     mirror_axes,
+    mirror_parameters,
     mirror_twin,
     overlap_agreement,
     rates_at,
+    sun_angles,
     sun_direction_error_deg,
     torque_free_compatibility,
 )
@@ -96,6 +98,7 @@ from workbench.methods.tumbler.polish import joint_names, joint_residuals, polis
 from workbench.methods.tumbler.problem import ArcProblem
 from workbench.methods.tumbler.result import (
     TumblerResult,
+    mirror_ambiguities,
     model_parameters,
     quantisation_sigma,
     reconstruct_tumbler,
@@ -123,10 +126,11 @@ __all__ = [
     "NONLINEAR", "NONLINEAR_ORDER", "OFF_VALUES", "SUN_I", "ArcFit", "ArcProblem", "Session",
     "StageReport", "TumblerResult", "TumblerSettings", "arc_fit_at", "arc_problem", "attitude_error_deg",
     "attitude_from_sun_angles", "build_tumbler_problem", "continuation_heads", "default_settings",
-    "fit_arc", "invariants", "joint_names", "joint_residuals", "mirror_axes", "mirror_twin",
-    "model_parameters", "nadir_direction", "overlap_agreement", "panel_bases", "polish_fit",
+    "fit_arc", "invariants", "joint_names", "joint_residuals", "mirror_ambiguities", "mirror_axes",
+    "mirror_parameters", "mirror_twin", "model_parameters", "nadir_direction", "overlap_agreement",
+    "panel_bases", "polish_fit",
     "prepare_session", "quantisation_sigma", "rates_at", "read_case_telemetry", "reconstruct_tumbler",
     "robust_covariance", "robust_rho", "run_de_stage", "search", "session_arcs", "settings_from_case",
-    "solve_linear", "solve_share", "sun_direction_error_deg", "torque_free_compatibility",
+    "solve_linear", "solve_share", "sun_angles", "sun_direction_error_deg", "torque_free_compatibility",
     "torque_free_environment", "tumbler_histories", "tumbler_result", "unpack_joint", "water_fill",
 ]

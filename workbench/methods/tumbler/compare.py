@@ -17,6 +17,7 @@ from scipy.optimize import minimize_scalar
 
 from workbench.core.dynamics import angular_momentum, kinetic_energy_ratio
 from workbench.core.frames import attitude_matrix
+from workbench.methods.tumbler.model import attitude_from_sun_angles, nadir_direction
 
 
 def rates_at(fit, t_session):
@@ -153,6 +154,53 @@ def mirror_twin(q, omega_B, axis):
     m = np.eye(3) - 2.0 * np.outer(e, e)
     s_B = attitude_matrix(np.asarray(q, float))[..., :, 1]
     return s_B @ m.T, -(np.asarray(omega_B, float) @ m.T)
+
+
+def sun_angles(sun_B):
+    """``(alpha, phi)`` of a Sun direction in body axes, the inverse of
+    :func:`~workbench.methods.tumbler.model.attitude_from_sun_angles`:
+    ``s_B = (sin alpha cos phi, cos alpha, sin alpha sin phi)``, so
+    ``alpha = acos(s_y)``, ``phi = atan2(s_z, s_x)`` in [0, 2 pi)."""
+    s = np.asarray(sun_B, dtype=float)
+    return (np.arccos(np.clip(s[..., 1], -1.0, 1.0)),
+            np.mod(np.arctan2(s[..., 2], s[..., 0]), 2.0 * math.pi))
+
+
+def mirror_parameters(values, axis):
+    """The nonlinear parameters of the mirror twin of a free-tumbler state (:func:`mirror_twin`).
+
+    Parameters
+    ----------
+    values : dict
+        ``wx wy wz alpha phi`` (SI; the Sun frame's psi = 0) and, when the
+        albedo term is on, ``nadir_theta`` and ``nadir_az``; other entries
+        (``lambda``, ``mu``, ``A``, ``isat``) are kept.
+    axis : ndarray (3,), a body axis from :func:`mirror_axes`
+
+    Returns
+    -------
+    dict
+        The same keys: ``omega -> -M omega``, the Sun angles of ``M s_B``
+        (:func:`sun_angles`) and the nadir ``N n_I`` with ``N = A^T M A'``
+        (*derived here*: the twin's attitude is ``A'(t) = M A(t) N``, which
+        solves the kinematics because ``M [w x] M = -[(M w) x]`` for a
+        reflection; ``N`` is a reflection of I that keeps the Sun line, so
+        the twin's nadir in body axes is ``M n_B``, as its Sun direction is).
+    """
+    e = np.asarray(axis, dtype=float)
+    m = np.eye(3) - 2.0 * np.outer(e, e)
+    out = dict(values)
+    w = -(m @ np.array([values["wx"], values["wy"], values["wz"]], dtype=float))
+    out["wx"], out["wy"], out["wz"] = (float(c) for c in w)
+    a = attitude_matrix(attitude_from_sun_angles(values["alpha"], values["phi"]))
+    alpha, phi = sun_angles(m @ a[:, 1])
+    out["alpha"], out["phi"] = float(alpha), float(phi)
+    if "nadir_theta" in values and "nadir_az" in values:
+        a_twin = attitude_matrix(attitude_from_sun_angles(alpha, phi))
+        n_I = (a.T @ m @ a_twin) @ nadir_direction(values["nadir_theta"], values["nadir_az"])
+        out["nadir_theta"] = float(np.arccos(np.clip(n_I[1], -1.0, 1.0)))
+        out["nadir_az"] = float(np.mod(np.arctan2(n_I[2], n_I[0]), 2.0 * math.pi))
+    return out
 
 
 def sun_direction_error_deg(q_a, q_b):

@@ -16,8 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import __version__
-from workbench.core.frames import euler_from_quaternion
+from workbench.core.frames import attitude_matrix, euler_from_quaternion
 from workbench.core.orbit import utc_iso
+from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.progress import Progress
 from workbench.fit.results import jsonable, parameters_document
 from workbench.fit.statistics import FLOOR_CHI2
@@ -25,7 +26,8 @@ from workbench.io.birds import session_date_from_name
 from workbench.io.case import Parameter, case_to_dict
 from workbench.io.telemetry import BIRDS_QUANTUM_A
 from workbench.methods.tumbler.arcfit import ArcFit, fit_arc
-from workbench.methods.tumbler.compare import mirror_axes
+from workbench.methods.tumbler.compare import mirror_axes, mirror_parameters
+from workbench.methods.tumbler.model import attitude_from_sun_angles
 from workbench.methods.tumbler.session import Session, build_tumbler_problem
 from workbench.methods.tumbler.settings import TumblerSettings, settings_from_case
 
@@ -121,6 +123,8 @@ class TumblerResult:
     message: str = ""
     minima: list = field(default_factory=list)
     history: list = field(default_factory=list)
+    #: The solutions the data cannot tell apart from this one (:func:`mirror_ambiguities`), or None.
+    ambiguities: dict | None = None
 
     @property
     def q(self):
@@ -198,6 +202,7 @@ class TumblerResult:
             "history": self.history,
             "frame": "inertial-sun",
             "message": self.message, "cancelled": self.cancelled,
+            "ambiguities": self.ambiguities,
             "rms_mA": 1e3 * self.fit.rms_a, "rms_inliers_mA": 1e3 * self.fit.rms_inliers_a,
             "chi2_quantisation": self.chi2,
             "arc": {"t0_s": self.fit.t0_s, "duration_s": float(self.fit.t[-1])},
@@ -281,6 +286,48 @@ def _result_case(case, settings):
     return c
 
 
+def _tumbler_candidate(problem, values, source, sigma2, axis):
+    """A :class:`~workbench.fit.ambiguity.Candidate` of the nonlinear ``values``: its
+    robust cost over ``sigma2`` (the linear parameters solved in closed form) and, kept,
+    the Sun in body axes projected on the plane perpendicular to the mirror ``axis``."""
+    X = np.array([[values[n] for n in problem.free]], dtype=float)
+    J = float(problem.objective(X)[0])
+    q, _ = problem.attitude(problem.full(X))
+    s_B = attitude_matrix(q[0])[:, :, 1]
+    p_B = s_B - np.outer(s_B @ axis, axis)
+    p_B /= np.maximum(np.linalg.norm(p_B, axis=1, keepdims=True), 1e-300)
+    return Candidate(source=source, chi2=J / sigma2, J=J,
+                     q0=attitude_from_sun_angles(values["alpha"], values["phi"]),
+                     omega0_B=np.array([values["wx"], values["wy"], values["wz"]], dtype=float),
+                     values={n: float(values[n]) for n in problem.free}, kept={"sun_B_panel_plane": p_B})
+
+
+def mirror_ambiguities(problem, fit, normals_B):
+    """The ambiguity report of a free-tumbler fit: its dead-panel mirror twins.
+
+    For each body axis every panel with data is perpendicular to
+    (:func:`~workbench.methods.tumbler.compare.mirror_axes`), the twin of
+    :func:`~workbench.methods.tumbler.compare.mirror_parameters`, its linear
+    parameters solved again; ``chi2`` is the robust cost over the best fit's
+    mean square residual (the Gaussian limit of the soft-L1 and Huber losses).
+    None when there is no such axis.
+    """
+    axes = mirror_axes(normals_B[problem.valid.any(axis=0)])
+    if not axes:
+        return None
+    sigma2 = max(fit.rms_a ** 2, 1e-300)
+    nonlinear = {n: fit.values[n] for n in problem.free}
+    best = _tumbler_candidate(problem, nonlinear, "best", sigma2, axes[0])
+    cands = []
+    for e in axes:
+        twin = mirror_parameters(nonlinear, e)
+        lo, hi = problem.lower, problem.upper
+        if all(lo[j] - 1e-12 <= twin[n] <= hi[j] + 1e-12 for j, n in enumerate(problem.free)):
+            cands.append(_tumbler_candidate(problem, twin, f"the mirror twin about body axis {e.astype(int).tolist()} "
+                                            "(Sun component along it and the other two rates negated)", sigma2, e))
+    return ambiguity_report(best, cands, noise="RMS residual of the best fit")
+
+
 def reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None):
     """Fit the free-tumbler model to the case's arc (``frame = "inertial-sun"``).
 
@@ -321,8 +368,11 @@ def reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None):
                 "exactly as well")
     if cancel.is_set():
         msg = "cancelled: the best solution so far is reported"
-    return tumbler_result(case, session, problem, fit, wall_s=time.perf_counter() - t_start,
-                          cancelled=cancel.is_set(), message=msg, history=history)
+    res = tumbler_result(case, session, problem, fit, wall_s=time.perf_counter() - t_start,
+                         cancelled=cancel.is_set(), message=msg, history=history)
+    if not cancel.is_set():
+        res.ambiguities = mirror_ambiguities(problem, fit, session.normals_B)
+    return res
 
 
 def tumbler_result(case, session, problem, fit, wall_s, cancelled=False, message="", history=()):
