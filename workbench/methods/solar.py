@@ -44,9 +44,10 @@ SUN_LINE_STEP_DEG = ROTATION_STEP_DEG
 #: multiples of this angle (deg) about the Sun line at t0.
 SUN_LINE_PARTNER_STEP_DEG = 90.0
 
-#: Function evaluations of the brief polish of each Sun-line partner: enough
-#: for the rates to follow the turned attitude on a near-exact family, too few
-#: to wander off to another minimum.
+#: Function evaluations of the brief polish of each Sun-line partner. Measured
+#: on 25 minutes of the sample case (seed 3, with and without albedo): 10, 25
+#: and 60 end at the same partners; with 10 the report costs about 2 s on the
+#: whole 68-minute sample case.
 PARTNER_NFEV = 10
 
 
