@@ -45,7 +45,7 @@ SUN_LINE_STEP_DEG = ROTATION_STEP_DEG
 SUN_LINE_PARTNER_STEP_DEG = 90.0
 
 #: Function evaluations of the brief polish of each Sun-line partner. Measured
-#: on 25 minutes of the sample case (seed 3, with and without albedo): 10, 25
+#: on 25 minutes of the sample case (seed 3, albedo and magnetic torque on): 10, 25
 #: and 60 end at the same partners; with 10 the report costs about 2 s on the
 #: whole 68-minute sample case.
 PARTNER_NFEV = 10
