@@ -29,10 +29,10 @@ pytestmark = pytest.mark.slow
 SAMPLES = sorted(p.parent.name for p in (ROOT / "data").glob("*/case.toml"))
 
 
-def _run(cmd, cwd, timeout=600, **kw):
+def _run(cmd, cwd, timeout=600, ok=(0,), **kw):
     proc = subprocess.run([str(c) for c in cmd], cwd=cwd, capture_output=True, text=True, timeout=timeout,
                           **kw)
-    assert proc.returncode == 0, f"{' '.join(map(str, cmd))} exited {proc.returncode}:\n{proc.stderr[-3000:]}"
+    assert proc.returncode in ok, f"{' '.join(map(str, cmd))} exited {proc.returncode}:\n{proc.stderr[-3000:]}"
     return proc
 
 
@@ -72,10 +72,13 @@ def test_the_wheel_carries_the_samples_and_the_app_and_imports_from_the_venv(ins
 def test_workbench_reconstruct_of_a_bundled_sample_equals_the_checkouts_run(installed):
     venv, outside = installed
     out = outside / "aist-like.json"
-    _run([venv / "bin" / "workbench", "reconstruct", "aist-like", "--out", out, "--quiet"], cwd=outside,
-         env=_environ())
+    # a short search (60 generations) on both sides: what is compared is the arithmetic
+    _run([venv / "bin" / "workbench", "reconstruct", "aist-like", "--max-generations", "60", "--out", out,
+          "--quiet"], cwd=outside, env=_environ(), ok=(0, 3))
     doc = json.loads(out.read_text())
-    ours = reconstruct(load_case(ROOT / "data" / "aist-like" / "case.toml")).to_json()
+    case = load_case(ROOT / "data" / "aist-like" / "case.toml")
+    case.de.max_generations = 60
+    ours = reconstruct(case).to_json()
     # the same code on the same seed: the same arithmetic, so the same numbers
     assert doc["q0"] == ours["q0"]
     assert doc["J"] == ours["J"]
