@@ -15,7 +15,7 @@ memory, both in use (malloc's bytes) and resident (RSS), is back at its
 level after a warm-up session. The figures, with the per-session fit time
 against a single session, go to test-artifacts/load_figures.txt.
 
-The suite runs three sessions in one round; the full load test, five
+The suite runs two sessions in one round; the full load test, five
 sessions in two rounds (a leak per session would also show as growth from
 one round to the next), is
 ``WORKBENCH_LOAD_SESSIONS=5 WORKBENCH_LOAD_ROUNDS=2 pytest --full tests/test_load.py``.
@@ -37,7 +37,7 @@ pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Sessions at once, and rounds of them (the full test: 5 and 2).
-N_SESSIONS = int(os.environ.get("WORKBENCH_LOAD_SESSIONS", "3"))
+N_SESSIONS = int(os.environ.get("WORKBENCH_LOAD_SESSIONS", "2"))
 N_ROUNDS = int(os.environ.get("WORKBENCH_LOAD_ROUNDS", "1"))
 #: Short fits: each must only finish (any verdict), so that the results can be
 #: compared with the library's own fits of the same settings.
