@@ -64,6 +64,12 @@ def build_parser():
     s.add_argument("--loss-of-lock", type=float, default=None,
                    help="method gnss: probability of losing a visible satellite at an epoch "
                         "(default [gnss].loss_of_lock)")
+    s.add_argument("--shadow-radius-km", type=float, default=None,
+                   help="method solar: radius of the Earth casting the shadow, km (default the model's "
+                        "6371; 6378.137 is the equatorial radius of other tools)")
+    s.add_argument("--spikes", type=int, default=0,
+                   help="method solar: number of spiked currents added at random lit samples (default 0)")
+    s.add_argument("--spike-size", type=float, default=0.3, help="size of a spike, A (default 0.3)")
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("reconstruct", help="fit the attitude motion to the case's telemetry",
@@ -203,10 +209,13 @@ def cmd_simulate(args):
         print(f"wrote {tel} ({len(sim.t_s)} epochs, {n:.1f} satellites tracked on average, "
               f"loss of lock {sim.loss_of_lock}, seed {sim.seed}) and {truth}")
         return 0
-    sim = simulate(case, seed=args.seed, noise_sigma=args.noise)
+    radius = None if args.shadow_radius_km is None else 1e3 * args.shadow_radius_km
+    sim = simulate(case, seed=args.seed, noise_sigma=args.noise, shadow_radius_m=radius, spikes=args.spikes,
+                   spike_a=args.spike_size)
     tel, truth = write_simulation(sim, args.out)
+    extra = f", {len(sim.spikes)} spikes of {sim.spike_a} A" if sim.spikes else ""
     print(f"wrote {tel} ({len(sim.t_s)} samples x {len(sim.columns)} panels, "
-          f"noise {args.noise} A, seed {sim.seed}) and {truth}")
+          f"noise {args.noise} A{extra}, seed {sim.seed}) and {truth}")
     return 0
 
 

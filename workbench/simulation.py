@@ -57,6 +57,11 @@ class Simulation:
     omega_B: np.ndarray        # (n, 3) true body rate on the grid, rad/s
     seed: int | None
     noise_sigma: float
+    #: (sample, column) of each spike added (``simulate(spikes=...)``)
+    spikes: tuple = ()
+    spike_a: float = 0.0
+    #: radius of the Earth that cast the simulated shadow, m (None: the model's)
+    shadow_radius_m: float | None = None
 
     def telemetry(self, source=None):
         """The noisy currents as :class:`~workbench.io.telemetry.Telemetry`.
@@ -71,16 +76,22 @@ class Simulation:
 
     def truth_json(self):
         """The ``truth.json`` document."""
-        return truth_document(self.truth, self.q[0], self.omega_B[0], extra={
+        extra = {
             "synthetic": True,
             "note": "made by `workbench simulate` from the case's [truth]; not real telemetry",
             "case": self.case_name,
             "epoch": self.epoch.isoformat().replace("+00:00", "Z"),
             "seed": self.seed,
             "noise_sigma_a": self.noise_sigma,
-            "history": {"t_s": self.t_grid.tolist(), "q": self.q.tolist(),
-                        "omega_rad_s": self.omega_B.tolist()},
-        })
+        }
+        if self.shadow_radius_m is not None:
+            extra["shadow_radius_m"] = self.shadow_radius_m
+        if self.spikes:
+            extra["spikes"] = [{"t_s": float(self.t_s[i]), "column": self.columns[j], "added_a": self.spike_a}
+                               for i, j in self.spikes]
+        extra["history"] = {"t_s": self.t_grid.tolist(), "q": self.q.tolist(),
+                            "omega_rad_s": self.omega_B.tolist()}
+        return truth_document(self.truth, self.q[0], self.omega_B[0], extra=extra)
 
 
 #: The published search box (``docs/design.md``, section 1), case-file units.
@@ -120,7 +131,8 @@ def truth_document(values, q0, omega0, extra=None):
     return doc
 
 
-def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None):
+def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m=None, spikes=0,
+             spike_a=0.3):
     """Simulate the case's telemetry from its ``[truth]``.
 
     Parameters
@@ -132,6 +144,16 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None):
         Standard deviation of the additive Gaussian current noise, A.
     sampling_s : float, optional
         Telemetry sampling interval; default ``case.sampling_s`` (60 s).
+    shadow_radius_m : float, optional
+        Radius of the Earth sphere casting the shadow, m, when it is not the
+        fit's (e.g. the equatorial ``R_EARTH_EQ`` of other tools: the data
+        then disagree with the model at the shadow edge).
+    spikes : int
+        Number of spiked currents: ``spike_a`` added to that many distinct
+        (sample, panel) cells drawn at random among the lit samples, after
+        the noise (so the noise of a seed is the same with or without them).
+    spike_a : float
+        Size of a spike, A.
 
     Returns
     -------
@@ -139,6 +161,13 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None):
     """
     if noise_sigma < 0 or not math.isfinite(noise_sigma):
         raise InputError(f"noise sigma must be a finite number >= 0, got {noise_sigma}", "--noise")
+    if shadow_radius_m is not None and not 6.0e6 <= shadow_radius_m <= 6.5e6:
+        raise InputError(f"shadow radius must be 6000 to 6500 km, got {shadow_radius_m / 1e3:g} km",
+                         "--shadow-radius-km")
+    if spikes < 0:
+        raise InputError(f"the number of spikes must be >= 0, got {spikes}", "--spikes")
+    if not math.isfinite(spike_a):
+        raise InputError(f"spike size must be a finite number, got {spike_a}", "--spike-size")
     if method_of(case).letter == "G":
         return simulate_gnss(case, seed=seed, sampling_s=sampling_s)
     values = truth_values(case)
@@ -149,18 +178,30 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None):
     sub = max(1, math.ceil(sampling / case.step_s - 1e-9))
     step = sampling / sub
     t = arc_grid(case.duration_s, step)
-    arc = prepare_arc(case, t=t)
+    arc = prepare_arc(case, t=t, shadow_radius_m=shadow_radius_m)
     P = {n: np.array([v]) for n, v in values.items()}
     q, w = attitude_histories(arc, case, P)
     cur = model_currents(arc, case, P, q=q)[0]
     idx = np.arange(0, len(t), sub)
     rng = np.random.default_rng(case.de.seed if seed is None else seed)
     # recorded to 1 uA, like a telemetry channel (far below any panel's noise)
-    noisy = np.round(cur[idx] + rng.normal(0.0, noise_sigma, size=cur[idx].shape), 6)
+    noisy = cur[idx] + rng.normal(0.0, noise_sigma, size=cur[idx].shape)
+    cells = ()
+    if spikes:
+        lit = np.flatnonzero(arc.illum[idx] >= 1.0)
+        if spikes > len(lit) * noisy.shape[1]:
+            raise InputError(f"{spikes} spikes do not fit in the {len(lit) * noisy.shape[1]} lit currents",
+                             "--spikes")
+        flat = rng.choice(len(lit) * noisy.shape[1], size=int(spikes), replace=False)
+        cells = tuple((int(lit[f // noisy.shape[1]]), int(f % noisy.shape[1])) for f in np.sort(flat))
+        for i, j in cells:
+            noisy[i, j] += spike_a
+    noisy = np.round(noisy, 6)
     return Simulation(case_name=case.name, epoch=case.start, t_s=t[idx], currents=noisy,
                       currents_true=cur[idx], columns=list(case.panel_columns), truth=values,
                       t_grid=t, q=q[0], omega_B=w[0], seed=seed if seed is not None else case.de.seed,
-                      noise_sigma=noise_sigma)
+                      noise_sigma=noise_sigma, spikes=cells, spike_a=float(spike_a) if spikes else 0.0,
+                      shadow_radius_m=shadow_radius_m)
 
 
 def write_simulation(sim, out_dir):

@@ -112,7 +112,7 @@ def orbit_on_grid(case: Case, epoch: datetime,
 
 
 def prepare_arc(case: Case, epoch: datetime | None = None, t: ArrayLike | None = None,
-                albedo_model: str | None = None) -> Arc:
+                albedo_model: str | None = None, shadow_radius_m: float | None = None) -> Arc:
     """Compute everything attitude-independent for the case's arc.
 
     Parameters
@@ -125,6 +125,10 @@ def prepare_arc(case: Case, epoch: datetime | None = None, t: ArrayLike | None =
         ``case.step_s``.
     albedo_model : str, optional
         Override ``case.albedo``.
+    shadow_radius_m : float, optional
+        Radius of the Earth sphere that casts the shadow, m; default the
+        model's (:func:`workbench.core.environment.illuminated_fraction`).
+        The simulator's option for data made with another Earth than the fit's.
 
     Returns
     -------
@@ -141,7 +145,7 @@ def prepare_arc(case: Case, epoch: datetime | None = None, t: ArrayLike | None =
         t = arc_grid(case.duration_s, case.step_s)
     t = np.asarray(t, dtype=float)
     try:
-        return _prepare_arc(case, epoch, t, albedo_model)
+        return _prepare_arc(case, epoch, t, albedo_model, shadow_radius_m)
     except InputError as e:
         if e.source:
             raise
@@ -150,7 +154,7 @@ def prepare_arc(case: Case, epoch: datetime | None = None, t: ArrayLike | None =
                          e.where or "key [case].start") from None
 
 
-def _prepare_arc(case, epoch, t, albedo_model):
+def _prepare_arc(case, epoch, t, albedo_model, shadow_radius_m=None):
     r, v = orbit_on_grid(case, epoch, t)
     A_OI, w_orb = orbital_frame(r, v)
     rn = np.linalg.norm(r, axis=1)
@@ -158,7 +162,10 @@ def _prepare_arc(case, epoch, t, albedo_model):
     sun_eci = sun_position_eci(epoch, t)
     sun_dir = sun_eci - r
     sun_O = rotate(A_OI, sun_dir / np.linalg.norm(sun_dir, axis=1, keepdims=True))
-    illum = illuminated_fraction(r, sun_eci, model=case.shadow)
+    if shadow_radius_m is None:
+        illum = illuminated_fraction(r, sun_eci, model=case.shadow)
+    else:
+        illum = illuminated_fraction(r, sun_eci, model=case.shadow, radius_m=shadow_radius_m)
     lat, lon, h = geodetic_position(r, epoch, t)
     if "magnetic" in case.torques:
         b_O = rotate(A_OI, geomagnetic_field_eci(r, epoch, t, model=case.magnetic_field))

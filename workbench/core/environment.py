@@ -165,6 +165,53 @@ def illuminated_fraction(r_eci: ArrayLike, sun_eci: ArrayLike, model: str = "con
     return np.clip(frac, 0.0, 1.0)
 
 
+
+#: Half-width (m) of the band of Earth radii over which the shadow edge is
+#: uncertain (:func:`shadow_edge`). The limb that casts the shadow lies between
+#: the polar and the equatorial radius (6357 to 6378 km, -14 to +7 km from the
+#: mean), and the atmosphere dims grazing sunlight: with an 8 km scale height
+#: the path through the air at tangent height ``h`` is about
+#: ``sqrt(2 pi R / H) = 70`` times the vertical one, so a vertical optical depth
+#: of about 0.3 becomes 1 near ``h = 8 km * ln(70 * 0.3) = 24 km``. 30 km holds
+#: both (``docs/design.md``, section 4).
+SHADOW_RADIUS_BAND_M = 30.0e3
+
+
+def shadow_edge(r_eci: ArrayLike, sun_eci: ArrayLike, model: str = "conical",
+                radius_m: float = R_EARTH_MEAN,
+                band_m: float = SHADOW_RADIUS_BAND_M) -> NDArray[np.bool_]:
+    """Times at which the shadow model is uncertain: the illuminated fraction
+    would differ for some Earth radius within ``radius_m +- band_m``.
+
+    The fraction does not increase with the radius of the occulting sphere
+    and strictly decreases with it in partial occultation, so a time is at the
+    edge exactly when ``f(radius_m - band_m) > f(radius_m + band_m)``
+    (:func:`illuminated_fraction`): inside the penumbra of any radius of the
+    band, or lit for one radius and in umbra for another. *Derived here*; the
+    band is a radius, not a time, so the window follows the geometry (about
+    +-10 s at 600 km with the Sun in the orbit plane, longer at a high beta
+    angle, where the edge is crossed obliquely).
+
+    Parameters
+    ----------
+    r_eci : array_like, shape (n, 3)
+        Spacecraft position, m.
+    sun_eci : array_like, shape (n, 3)
+        Geocentric Sun position, m.
+    model : {"conical", "cylindrical"}
+    radius_m : float
+        Radius of the modelled Earth sphere, m.
+    band_m : float
+        Half-width of the uncertain radius band, m.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
+    lit = illuminated_fraction(r_eci, sun_eci, model=model, radius_m=radius_m - band_m)
+    dark = illuminated_fraction(r_eci, sun_eci, model=model, radius_m=radius_m + band_m)
+    return np.asarray(lit - dark > 1e-12)
+
 # ---------------------------------------------------------------------------
 # Geodetic position and the geomagnetic field
 # ---------------------------------------------------------------------------

@@ -23,6 +23,7 @@ import numpy as np
 from workbench.core.errors import InputError
 from workbench.core.sensors import antenna_axis_orbital
 from workbench.fit.attitude import initial_quaternion
+from workbench.fit.outliers import Outliers
 from workbench.fit.search import Minimum
 from workbench.methods.gnss import GnssResult, build_gnss_problem
 from workbench.methods.registry import method_of
@@ -156,8 +157,28 @@ def _common(d, problem):
         problem=problem)
 
 
+def _outliers(d, problem):
+    """The saved outlier test (None in older results), its residuals left out of ``problem`` again."""
+    saved = d.doc.get("outlier_test")
+    if saved is None:
+        return None
+    od = _Doc(saved, d.source, f"{d.where}.outlier_test")
+    mask = np.zeros(problem.y_raw.shape, dtype=bool)
+    columns = list(problem.case.panel_columns)
+    for i, row in enumerate(od.listing("excluded")):
+        rd = _Doc(row, d.source, f"{d.where}.outlier_test.excluded[{i}]")
+        k = np.flatnonzero(np.abs(problem.samples.t - rd.number("t_s")) < 1e-6)
+        if len(k) != 1 or rd.get("column") not in columns:
+            rd.fail("t_s", "no such sample and panel in the run's telemetry")
+        mask[k[0], columns.index(rd.get("column"))] = True
+    problem.outliers = mask
+    return Outliers(mask=mask, candidates=od.integer("beyond_threshold"), threshold=od.number("threshold_sigma"),
+                    tested=od.integer("tested"), cap=od.integer("max_excluded"))
+
+
 def _restore_solar(case, telemetry, d):
     problem = build_solar_problem(case, telemetry)
+    outliers = _outliers(d, problem)
     x, common = _common(d, problem)
     noise = [d.number("noise_sigma_a", v) for v in d.listing("noise_sigma_a")]
     if len(noise) != len(case.panel_columns):
@@ -165,7 +186,8 @@ def _restore_solar(case, telemetry, d):
     return SolarResult(
         **common, J_smoothed=d.number("J_smoothed"), n_smoothed=d.integer("n_smoothed"),
         sigma_rel=d.number("sigma_rel"), noise_sigma=np.array(noise, dtype=float),
-        model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0])
+        model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0],
+        outliers=outliers)
 
 
 def _restore_gnss(case, telemetry, d):

@@ -17,18 +17,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from workbench.core.arc import arc_grid, prepare_arc
-from workbench.core.environment import check_arc_epoch
+from workbench.core.environment import SHADOW_RADIUS_BAND_M, check_arc_epoch, shadow_edge
 from workbench.core.errors import InputError
 from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia, model_currents
 from workbench.core.frames import euler_from_quaternion, quaternion_distance, wrap_angle
 from workbench.core.sensors import panel_currents_batch
 from workbench.fit.attitude import initial_quaternion, rotations_about
+from workbench.fit.outliers import Outliers, find_outliers
 from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
 from workbench.fit.statistics import FLOOR_CHI2
@@ -67,6 +68,13 @@ class Problem:
         The telemetry as read (for display).
     resampled : object
         The smoothing result (for display).
+    edge : ndarray of bool (m,), optional
+        Raw samples at the shadow edge (:func:`workbench.core.environment.shadow_edge`):
+        weighted out of the raw-sample objective, the polish, the chi-square
+        and the covariance.
+    outliers : ndarray of bool (m, k), optional
+        Raw residuals left out by the outlier test (:func:`find_sample_outliers`),
+        set by the final estimate of :func:`reconstruct_solar`.
     """
 
     case: object
@@ -83,6 +91,8 @@ class Problem:
     resampled: object = None
     #: forward-model evaluations (candidates integrated) so far
     evaluations: int = 0
+    edge: np.ndarray | None = None
+    outliers: np.ndarray | None = None
 
     @property
     def n_points(self):
@@ -90,7 +100,24 @@ class Problem:
 
     @property
     def n_raw(self):
-        return int(np.isfinite(self.y_raw).sum())
+        """Raw residuals the fit uses (measured, not at the shadow edge, not left out)."""
+        return int(self.use.sum())
+
+    @property
+    def tested(self):
+        """(m, k) bool: measured raw residuals off the shadow edge (what the outlier test sees)."""
+        ok = np.isfinite(self.y_raw)
+        if self.edge is not None:
+            ok &= ~self.edge[:, None]
+        return ok
+
+    @property
+    def use(self):
+        """(m, k) bool: the raw residuals the fit and its statistics use."""
+        ok = self.tested
+        if self.outliers is not None:
+            ok &= ~self.outliers
+        return ok
 
     def __post_init__(self):
         # sample times that fall on the model grid need no interpolation
@@ -109,7 +136,7 @@ class Problem:
         X = np.atleast_2d(X)
         P = self.pmap.full(X)
         if self.fit_on == "raw":
-            r = np.nan_to_num(self.raw_currents(X) - self.y_raw)
+            r = np.where(self.use, self.raw_currents(X) - np.nan_to_num(self.y_raw), 0.0)
         else:
             cur = self.grid_currents(X)
             r = np.where(self.w > 0, cur - np.nan_to_num(self.y), 0.0)
@@ -142,34 +169,44 @@ class Problem:
                                     P["A"], s.albedo_model, s.albedo_terms)
 
     def raw_residuals(self, X):
-        """Residuals (S, m_valid) model - measured at the valid raw samples."""
-        valid = np.isfinite(self.y_raw)
-        return (self.raw_currents(X) - np.nan_to_num(self.y_raw))[:, valid]
+        """Residuals (S, m_used) model - measured at the raw samples used (:attr:`use`)."""
+        return (self.raw_currents(X) - np.nan_to_num(self.y_raw))[:, self.use]
 
     def grid_residuals(self, X):
         """Residuals (S, n_valid) on the smoothed grid."""
         valid = self.w > 0
         return (self.grid_currents(X) - np.nan_to_num(self.y))[:, valid]
 
-    def effective_noise(self, residuals=None):
-        """Noise sigma per channel, filling unknown channels from residuals (m, k)."""
+    def effective_noise(self, residuals=None, use=None):
+        """Noise sigma per channel, filling unknown channels from residuals (m, k)
+        (those where ``use``, default :attr:`use`)."""
         sig = self.noise_sigma
         if np.any(~np.isfinite(sig)):
             if residuals is None:
                 raise ValueError("residuals are needed for channels without a noise estimate")
-            sig = np.where(np.isfinite(sig), sig, residual_noise_sigma(self.samples.t, residuals))
+            r = np.where(self.use if use is None else use, residuals, np.nan)
+            sig = np.where(np.isfinite(sig), sig, residual_noise_sigma(self.samples.t, r))
         return sig
 
-    def chi2(self, residuals):
+    def chi2(self, residuals, use=None):
         """Reduced chi-square ``sum (r / sigma_k)^2 / (m - n_free)`` of raw residuals.
 
-        ``residuals`` (m, k), NaN where missing. Channels with no noise
-        estimate take the successive-difference estimate of these residuals
-        (:func:`residual_noise_sigma`).
+        ``residuals`` (m, k), NaN where missing; only those where ``use``
+        (default :attr:`use`) count, in the sum and in ``m``. Channels with
+        no noise estimate take the successive-difference estimate of these
+        residuals (:func:`residual_noise_sigma`).
         """
-        sig = self.effective_noise(residuals)
-        dof = max(self.n_raw - self.pmap.n_free, 1)
-        return float(np.nansum((residuals / sig[None, :]) ** 2) / dof)
+        use = self.use if use is None else use
+        sig = self.effective_noise(residuals, use)
+        dof = max(int(use.sum()) - self.pmap.n_free, 1)
+        return float(np.nansum(np.where(use, residuals / sig[None, :], 0.0) ** 2) / dof)
+
+    def find_outliers(self, residuals):
+        """The outlier test (:func:`workbench.fit.outliers.find_outliers`) on raw
+        residuals (m, k) over the :attr:`tested` ones, each over its channel's noise sigma."""
+        tested = self.tested
+        sig = self.effective_noise(residuals, tested)
+        return find_outliers(np.where(tested, residuals / sig[None, :], np.nan))
 
 
 def _read_case_telemetry(case):
@@ -247,8 +284,11 @@ def build_problem(case, telemetry=None, albedo_model=None):
     if w.sum() <= pmap.n_free:
         raise InputError(f"{int(w.sum())} resampled points cannot determine {pmap.n_free} "
                          "free parameters: lengthen the arc or fix parameters", telemetry.source)
-    if np.isfinite(y_raw).sum() <= pmap.n_free:
-        raise InputError(f"{int(np.isfinite(y_raw).sum())} samples cannot determine {pmap.n_free} "
+    # the samples whose illumination the shadow model cannot tell (docs/design.md, section 5)
+    edge = shadow_edge(samples.r_eci, samples.sun_eci, model=case.shadow)
+    n_off_edge = int((np.isfinite(y_raw) & ~edge[:, None]).sum())
+    if n_off_edge <= pmap.n_free:
+        raise InputError(f"{n_off_edge} samples off the shadow edge cannot determine {pmap.n_free} "
                          "free parameters", telemetry.source)
     if case.noise_sigma_a is not None:
         noise, noise_source = np.asarray(case.noise_sigma_a, dtype=float), "case"
@@ -270,7 +310,7 @@ def build_problem(case, telemetry=None, albedo_model=None):
         fit_on = "smoothed" if case.de.strategy == "published" else "raw"
     return Problem(case=case, pmap=pmap, arc=arc, y=y, w=w, samples=samples, y_raw=y_raw,
                    noise_sigma=noise, noise_source=noise_source, fit_on=fit_on,
-                   telemetry=telemetry, resampled=rs)
+                   telemetry=telemetry, resampled=rs, edge=edge)
 
 
 def current_limits(case):
@@ -369,6 +409,8 @@ class SolarResult(FitResult):
         Model currents on the model grid ``t``, A.
     model_raw : ndarray (m, k)
         Model currents at the raw sample times, A.
+    outliers : workbench.fit.outliers.Outliers, optional
+        The outlier test at the estimate (its ``mask`` the residuals left out).
     """
 
     J_smoothed: float
@@ -377,6 +419,32 @@ class SolarResult(FitResult):
     noise_sigma: np.ndarray
     model_grid: np.ndarray
     model_raw: np.ndarray
+    outliers: Outliers | None = None
+
+    def robust_document(self):
+        """``shadow_edge`` and ``outlier_test`` of the result JSON (``docs/formats.md``)."""
+        pr = self.problem
+        edge = pr.edge if pr is not None and pr.edge is not None else None
+        doc = {"shadow_edge": None, "outlier_test": None}
+        if edge is not None:
+            i = np.flatnonzero(edge)
+            doc["shadow_edge"] = {
+                "radius_band_m": SHADOW_RADIUS_BAND_M,
+                "t_s": [float(v) for v in pr.samples.t[i]],
+                "illuminated_fraction": [float(v) for v in pr.samples.illum[i]]}
+        o = self.outliers
+        if o is not None:
+            rows = []
+            if pr is not None:
+                sig = self.noise_sigma
+                for k, j in zip(*np.nonzero(o.mask), strict=True):
+                    r = float(self.model_raw[k, j] - pr.y_raw[k, j])
+                    rows.append({"t_s": float(pr.samples.t[k]), "column": pr.case.panel_columns[j],
+                                 "residual_a": r, "z": r / float(sig[j])})
+            doc["outlier_test"] = {"threshold_sigma": o.threshold, "tested": o.tested,
+                                   "max_excluded": o.cap, "beyond_threshold": o.candidates,
+                                   "excluded": rows}
+        return doc
 
     def to_json(self):
         """The result JSON document of ``docs/formats.md`` (plus diagnostics)."""
@@ -387,6 +455,7 @@ class SolarResult(FitResult):
         doc = insert_after(doc, "noise_floor_reached", {
             "noise_sigma_a": [float(s) for s in self.noise_sigma],
             "noise_source": self.problem.noise_source if self.problem else None})
+        doc = insert_after(doc, "noise_source", self.robust_document())
         return jsonable(doc)
 
 
@@ -416,10 +485,65 @@ def solar_minimum(problem, x, source):
     """The minimum at ``x``: J on what DE fits, J and chi-square on the raw samples."""
     q0 = initial_quaternion(problem.pmap, x)
     r = problem.raw_currents(x[None, :])[0] - problem.y_raw
-    J_raw = float(np.nansum(r * r))
+    J_raw = float(np.sum(np.where(problem.use, r, 0.0) ** 2))
     # the objective is J_raw itself when DE fits the raw samples
     J = J_raw if problem.fit_on == "raw" else float(problem.objective(x[None, :])[0])
-    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=problem.chi2(r), q0=q0, source=source)
+    # the noise-floor statistic without the residuals the outlier test leaves out here
+    use = problem.tested & ~problem.find_outliers(r).mask
+    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=problem.chi2(r, use), q0=q0, source=source)
+
+
+#: Rounds of the outlier test and re-polish at the end of a fit (the set left
+#: out usually settles in one).
+OUTLIER_ROUNDS = 3
+
+
+def find_sample_outliers(problem, search, est, cancel):
+    """The final estimate without the outlying raw residuals.
+
+    The outlier test (:func:`workbench.fit.outliers.find_outliers`) at the
+    polished estimate; when it leaves residuals out, the estimate is polished
+    again without them (its Jacobian and covariance too), until the set
+    settles (at most :data:`OUTLIER_ROUNDS` rounds). Sets ``problem.outliers``.
+
+    Returns
+    -------
+    est : workbench.fit.search.Estimate
+    outliers : workbench.fit.outliers.Outliers
+        The test at the returned estimate.
+    """
+    def test_at(x):
+        return problem.find_outliers(problem.raw_currents(x[None, :])[0] - problem.y_raw)
+
+    # the estimate so far was polished on every tested residual
+    problem.outliers = np.zeros(problem.y_raw.shape, dtype=bool)
+    test = test_at(est.x)
+    for _ in range(OUTLIER_ROUNDS):
+        if np.array_equal(test.mask, problem.outliers):
+            break
+        problem.outliers = test.mask
+        est = final_estimate(problem, search, cancel, solar_minimum, "polish without outliers", on="raw",
+                             label="")
+        test = test_at(est.x)
+    if not np.array_equal(test.mask, problem.outliers):
+        # not settled: report the set the estimate was polished without
+        test = replace(test, mask=problem.outliers)
+    return est, test
+
+
+def robust_note(problem, outliers):
+    """What the message says of the samples left out (empty when none)."""
+    n_edge = int(problem.edge.sum()) if problem.edge is not None else 0
+    parts = []
+    if n_edge:
+        parts.append(f"{n_edge} sample{'s' * (n_edge != 1)} at the shadow edge weighted out")
+    if outliers.excluded:
+        parts.append(f"{outliers.excluded} outlying residual{'s' * (outliers.excluded != 1)} "
+                     f"(beyond {outliers.threshold:.1f} sigma) left out")
+    elif outliers.candidates:
+        parts.append(f"{outliers.candidates} residuals beyond {outliers.threshold:.1f} sigma, "
+                     f"more than the {outliers.cap} an outlier test may leave out: none left out")
+    return "; ".join(parts)
 
 
 def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, problem=None):
@@ -446,11 +570,13 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     """
     t_start = time.perf_counter()
     problem = problem or build_problem(case, telemetry)
+    problem.outliers = None     # a problem may be fitted again
     case, de, pmap, cancel, ev0 = fit_setup(problem, cancel)
     search = search_minima(problem, t_start, ev0, on_generation, cancel, solar_minimum,
                            lambda x: sun_line_rotations(problem, x), "the Sun line", "sun-line scan")
     est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
                          label=", polished on raw samples")
+    est, outliers = find_sample_outliers(problem, search, est, cancel)
     x, res, final = est.x, est.res, est.final
     evaluations = problem.evaluations - ev0
     q, w = problem.histories(x[None, :])
@@ -464,6 +590,9 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         "fit reached the noise floor" if floor else
         f"fit did NOT reach the noise floor (reduced chi-square {final.chi2:.2f} >= "
         f"{FLOOR_CHI2}); the solution may be a local minimum")
+    note = robust_note(problem, outliers)
+    if note:
+        message = f"{message}; {note}"
     return SolarResult(
         case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
         correlation=est.correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
@@ -474,7 +603,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
         n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
         noise_sigma=problem.effective_noise(model_raw - problem.y_raw),
-        model_grid=model_grid, model_raw=model_raw)
+        model_grid=model_grid, model_raw=model_raw, outliers=outliers)
 
 
 def recovery_errors(result, truth, q0_true):
