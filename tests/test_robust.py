@@ -203,3 +203,28 @@ def test_problem_weights_out_the_edge_samples_of_the_sample_case():
     assert abs(t_edge[0] - 23.5 * 60) < 120 and abs(t_edge[1] - 47.2 * 60) < 120
     assert pr.n_raw == int(np.isfinite(pr.y_raw).sum()) - 6 * 2
     assert pr.raw_residuals(pr.pmap.vector(pr.case.truth)[None, :]).shape[1] == pr.n_raw
+
+
+@pytest.mark.slow
+def test_cli_simulate_takes_the_shadow_radius_and_spikes(tmp_path):
+    # three processes (each imports and compiles the workbench): the full tier
+    import json
+    import subprocess
+    import sys
+    case = tmp_path / "case.toml"
+    case.write_text(sample_case("aist-like").read_text().replace("duration_s = 4080", "duration_s = 900"))
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "workbench", "simulate", case, "--out", tmp_path / "sim",
+                               *map(str, args)], capture_output=True, text=True, timeout=600)
+
+    r = run("--shadow-radius-km", "6378.137", "--spikes", "2", "--spike-size", "0.25")
+    assert r.returncode == 0, r.stderr
+    assert "2 spikes of 0.25 A" in r.stdout
+    truth = json.loads((tmp_path / "sim" / "truth.json").read_text())
+    assert truth["shadow_radius_m"] == pytest.approx(R_EARTH_EQ)
+    assert len(truth["spikes"]) == 2 and all(s["added_a"] == 0.25 for s in truth["spikes"])
+    for args, option in ((("--spikes", "-1"), "--spikes"), (("--shadow-radius-km", "637"), "--shadow-radius-km")):
+        r = run(*args)
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(err) == 1 and option in err[0], r.stderr

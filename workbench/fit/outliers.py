@@ -1,7 +1,7 @@
 """The outlier test of a least-squares fit: residuals too large for the noise.
 
 A single corrupted sample (a transmission spike) can decide a chi-square
-verdict on its own: one residual of 30 sigma among 400 adds 2.2 to the
+verdict on its own: one residual of 30 sigma among 400 adds 2.3 to the
 reduced chi-square. The test here leaves such residuals out when they are
 few (``docs/design.md``, section 5): with Gaussian noise of the stated sigma
 no residual of the ``n`` tested passes the threshold with probability at
