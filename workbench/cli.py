@@ -64,6 +64,12 @@ def build_parser():
     s.add_argument("--loss-of-lock", type=float, default=None,
                    help="method gnss: probability of losing a visible satellite at an epoch "
                         "(default [gnss].loss_of_lock)")
+    s.add_argument("--shadow-radius-km", type=float, default=None,
+                   help="method solar: radius of the Earth casting the shadow, km (default the model's "
+                        "6371; 6378.137 is the equatorial radius of other tools)")
+    s.add_argument("--spikes", type=int, default=0,
+                   help="method solar: number of spiked currents added at random lit samples (default 0)")
+    s.add_argument("--spike-size", type=float, default=0.3, help="size of a spike, A (default 0.3)")
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("reconstruct", help="fit the attitude motion to the case's telemetry",
@@ -203,10 +209,13 @@ def cmd_simulate(args):
         print(f"wrote {tel} ({len(sim.t_s)} epochs, {n:.1f} satellites tracked on average, "
               f"loss of lock {sim.loss_of_lock}, seed {sim.seed}) and {truth}")
         return 0
-    sim = simulate(case, seed=args.seed, noise_sigma=args.noise)
+    radius = None if args.shadow_radius_km is None else 1e3 * args.shadow_radius_km
+    sim = simulate(case, seed=args.seed, noise_sigma=args.noise, shadow_radius_m=radius, spikes=args.spikes,
+                   spike_a=args.spike_size)
     tel, truth = write_simulation(sim, args.out)
+    extra = f", {len(sim.spikes)} spikes of {sim.spike_a} A" if sim.spikes else ""
     print(f"wrote {tel} ({len(sim.t_s)} samples x {len(sim.columns)} panels, "
-          f"noise {args.noise} A, seed {sim.seed}) and {truth}")
+          f"noise {args.noise} A{extra}, seed {sim.seed}) and {truth}")
     return 0
 
 
@@ -237,6 +246,25 @@ class _ProgressLine:
     def done(self):
         if self.tty and not self.quiet:
             sys.stderr.write("\n")
+
+
+def ambiguity_rows(report):
+    """The rows of ``workbench reconstruct``'s table on the solutions that fit as well
+    (none without ambiguous partners): a heading with the test, one row per partner."""
+    from workbench.fit.ambiguity import HEADLINE
+
+    if not report or not report.get("partners"):
+        return []
+    rows = [f"{HEADLINE} (Delta chi-square below {report['threshold_delta_chi2']:.2f}, the "
+            f"{100 * report['level']:g} % point of chi-square with {report['dof']} degree"
+            f"{'' if report['dof'] == 1 else 's'} of freedom):",
+            f"  {'partner':<60} {'dchi2':>6} {'angle deg':>9} {'|w| deg/s':>10}  rate differences deg/s"]
+    for p in report["partners"]:
+        d, w = p["differ"], p["agree"]["omega_norm_deg_s"]
+        src = p["source"] if len(p["source"]) <= 60 else p["source"][:57] + "..."
+        rows.append(f"  {src:<60} {p['delta_chi2']:>6.2f} {d['attitude_deg']:>9.1f} {w[1]:>10.4f}  "
+                    + ", ".join(f"{v:+.4f}" for v in d["rate_difference_deg_s"]))
+    return rows
 
 
 def format_result(result):
@@ -270,6 +298,7 @@ def format_result(result):
         m = result.minima[1]
         unit = f" {method.J_unit}" if method.J_unit else ""
         rows.append(f"runner-up minimum: J = {m.J_raw:.6g}{unit} (reduced chi-square {m.chi2:.2f}), {m.source}")
+    rows.extend(ambiguity_rows(getattr(result, "ambiguities", None)))
     rows.append(result.message)
     return "\n".join(rows)
 
