@@ -74,7 +74,7 @@ from workbench.fit.statistics import central_jacobian, covariance  # noqa: E402
 from workbench.io.case import PARAMETERS, load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
 from workbench.methods import build_gnss_problem, reconstruct  # noqa: E402
-from workbench.methods.solar import build_problem, solar_minimum  # noqa: E402
+from workbench.methods.solar import build_problem, find_sample_outliers, solar_minimum  # noqa: E402
 from workbench.simulation import simulate, simulate_gnss  # noqa: E402
 
 SOLAR_CASE = ROOT / "data" / "aist-like" / "case.toml"
@@ -105,7 +105,10 @@ def solar_draw(args):
         # the library's own final polish and covariance, started at the truth
         search = Search(minima=[solar_minimum(pr, x_true, "truth")], history=[], generations=0,
                         message="", report=lambda *_: None)
-        est = final_estimate(pr, search, threading.Event(), solar_minimum, "polish", on="raw")
+        cancel = threading.Event()
+        est = final_estimate(pr, search, cancel, solar_minimum, "polish", on="raw")
+        # as reconstruct_solar: polished again without the residuals the outlier test leaves out
+        est, outliers = find_sample_outliers(pr, search, est, cancel)
         x, jac, res, cov, chi2_red = est.x, est.jac, est.res, est.cov, est.final.chi2
     else:
         fit = reconstruct(case, problem=pr)
@@ -115,6 +118,7 @@ def solar_draw(args):
         res = pr.raw_residuals(x[None, :])[0]
         jac = central_jacobian(pr.raw_residuals, x, steps(pr.pmap))
         chi2_red = fit.chi2
+        outliers = fit.outliers
     n_free = pr.pmap.n_free
     # the covariance with the noise given, not estimated from the residuals
     s2 = float(res @ res) / (len(res) - n_free)
@@ -132,7 +136,10 @@ def solar_draw(args):
              "sigma": float(math.sqrt(cov[j, j])), "sigma_given": float(math.sqrt(c_given[j, j])),
              "mahalanobis": d2, "mahalanobis_given": d2_given, "chi2_reduced": chi2_red,
              "s_over_given": math.sqrt(s2) / SOLAR_NOISE_A, "gn_step_max": float(np.max(np.abs(gn))),
-             "n_points": len(res), "n_free": n_free, "wall_s": round(wall, 3)}
+             "n_points": len(res), "n_free": n_free,
+             "n_edge": int(pr.edge.sum()) if pr.edge is not None else 0,
+             "n_outliers": int(outliers.excluded) if outliers is not None else 0,
+             "wall_s": round(wall, 3)}
             for j, n in enumerate(pr.pmap.free)]
 
 
@@ -140,8 +147,9 @@ def solar_summary(rows, draws, seed, wall, command):
     """The summary (markdown) of the method-S rows."""
     took = f", {wall / 60:.1f} min on 2 processes" if math.isfinite(wall) else ""
     start = rows[0]["start"]
-    how = ("the library's final polish (`final_estimate`: 40 evaluations on the raw samples) started "
-           "at the truth, and its covariance" if start == "truth" else
+    how = ("the library's final polish (`final_estimate`: 40 evaluations on the raw samples; again "
+           "without the residuals the outlier test leaves out) started at the truth, and its covariance"
+           if start == "truth" else
            "the full default reconstruction (DE, restarts, Sun-line scan, polish)")
     first = [r for r in rows if r["parameter"] == rows[0]["parameter"]]
     k = int(first[0]["n_free"])
@@ -164,7 +172,10 @@ def solar_summary(rows, draws, seed, wall, command):
              f"{max(r['gn_step_max'] for r in first):.1e} sigma; Mahalanobis distance "
              f"over its expectation {k}: mean {np.mean(d2) / k:.2f}, median "
              f"{np.median(d2) / chi2.ppf(0.5, k):.2f} (over the chi-square median), "
-             f"with the given noise: mean {np.mean(d2g) / k:.2f}, median {np.median(d2g) / chi2.ppf(0.5, k):.2f}", "",
+             f"with the given noise: mean {np.mean(d2g) / k:.2f}, median {np.median(d2g) / chi2.ppf(0.5, k):.2f}"
+             + (f"; samples at the shadow edge weighted out: {first[0]['n_edge']}, residuals left out by "
+                f"the outlier test: {sum(r['n_outliers'] for r in first)} in all"
+                if "n_edge" in first[0] else ""), "",
              "| parameter | unit | RMS error | bias / std | rms sigma | std / rms sigma | "
              "RMS / median sigma | std / rms sigma, given noise |",
              "|---|---|---|---|---|---|---|---|"]
