@@ -200,11 +200,12 @@ def test_the_header_names_case_method_start_status_and_quality(results):
     head = _tab(r, started_utc=start).result_pane.objects[0].object
     m = method_of_result(r)
     for text in (r.case.name, m.label, "2026-03-01 12:34:56", f"{r.J:.5g} A<sup>2</sup>",
-                 f"reduced chi-square {r.chi2:.3f}"):
+                 f"reduced chi-square {r.chi2:.3f}", f"p = {r.floor_p:.2g} at {r.floor_dof} dof"):
         assert text in head, text
     g = results["G"]
     head = _tab(g).result_pane.objects[0].object
     assert method_of_result(g).label in head and "axis residual" in head and "started" not in head
+    assert f"p = {g.floor_p:.2g} at {g.floor_dof} dof" in head
 
 
 # --------------------------------------------------------------------------

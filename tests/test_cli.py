@@ -23,7 +23,6 @@ import workbench.methods
 from workbench import cli
 from workbench.cli import main
 from workbench.core.errors import InputError
-from workbench.fit.statistics import FLOOR_CHI2
 from workbench.io.case import load_case
 from workbench.methods.tumbler import settings_from_case
 
@@ -228,7 +227,7 @@ def test_a_fit_above_the_noise_floor_exits_3_and_writes_its_result(tmp_path, cap
     out, hist = tmp_path / "r.json", tmp_path / "attitude.csv"
     rc, stdout, err = run(capsys, "reconstruct", case, *TINY, "--out", out, "--history", hist)
     doc = json.loads(out.read_text())
-    assert doc["noise_floor_reached"] is False and doc["chi2_reduced"] >= FLOOR_CHI2
+    assert doc["noise_floor_reached"] is False and doc["noise_floor_p"] < doc["noise_floor_level"]
     assert doc["generations"] == 1 and doc["case"]["de"]["restarts"] == 1
     assert rc == 3
     assert len(err) == 1 and "noise floor" in err[0] and str(out) in err[0], err
@@ -253,7 +252,7 @@ def test_a_fit_at_the_noise_floor_exits_0(tmp_path, capsys):
     out = tmp_path / "r.json"
     rc, stdout, err = run(capsys, "reconstruct", case, *TINY, "--out", out)
     result = json.loads(out.read_text())
-    assert result["noise_floor_reached"] is True and result["chi2_reduced"] < FLOOR_CHI2
+    assert result["noise_floor_reached"] is True and result["noise_floor_p"] >= result["noise_floor_level"]
     assert rc == 0 and err == []
 
 
@@ -261,7 +260,7 @@ def test_a_fit_at_the_noise_floor_exits_0(tmp_path, capsys):
     # method G takes about 5 s (its scan about the antenna axis): the full tier
     pytest.param("gnss-demo", lambda doc: doc["noise_floor_reached"], marks=pytest.mark.slow, id="gnss"),
     # the free tumbler's floor: its residuals at the telemetry's quantisation noise
-    pytest.param("birds-uguisu", lambda doc: doc["chi2_quantisation"] < FLOOR_CHI2, id="tumbler"),
+    pytest.param("birds-uguisu", lambda doc: doc["noise_floor_p"] >= doc["noise_floor_level"], id="tumbler"),
 ])
 def test_methods_g_and_the_free_tumbler_exit_3_above_their_floor(tmp_path, capsys, sample, reached):
     out = tmp_path / "r.json"

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from workbench.core.frames import attitude_matrix, quaternion_from_euler, rotate
+from workbench.fit.noise_floor import ACCEPT_P
 from workbench.fit.polish import polish
 from workbench.fit.statistics import covariance
 from workbench.io.case import load_case
@@ -46,7 +47,7 @@ def test_sample_case_truth_is_recovered(case, fit):
         assert abs(fit.values[n] - case.truth[n]) < 3 * fit.sigma[n], n
     # sigma_fit is close to the simulated noise (414 samples: +-7 % at 2 sigma)
     assert 0.0085 < fit.sigma_fit < 0.0115
-    assert fit.floor_reached and fit.chi2 < 1.5
+    assert fit.floor_reached and fit.floor_p >= ACCEPT_P
 
 
 def test_result_json_has_the_documented_fields(fit):
@@ -229,7 +230,7 @@ def test_random_truths_in_the_published_box_reach_the_noise_floor(case, i):
     tel = Telemetry(t_s=sim.t_s, currents=sim.currents, columns=sim.columns, epoch=sim.epoch,
                     source=f"truth {i}")
     res = reconstruct(c, telemetry=tel)
-    assert res.floor_reached and res.chi2 < 1.5
+    assert res.floor_reached and res.floor_p >= ACCEPT_P
     err = recovery_errors(res, truth, sim.q[0])
     assert err["attitude_deg"] < 2.0
     for n in res.names:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from workbench import __version__
 from workbench.core.errors import InputError
+from workbench.fit.noise_floor import ACCEPT_P, describe
 from workbench.io.atomic import write_json_atomic, write_text_atomic
 from workbench.io.case import PARAMETERS, check_de, load_case
 from workbench.io.samples import sample_cases
@@ -265,11 +266,16 @@ def format_result(result):
     else:
         rows.append(f"J = {result.J:.6g} A^2 over {result.n_points} samples; sigma_fit = {result.sigma_fit:.4g} A "
                     f"({100 * result.sigma_rel:.2f} % of Imax); reduced chi-square {result.chi2:.3f}")
+    test = describe(result.floor_p, result.floor_dof, result.floor_noise_dof)
+    if test:
+        rows.append(f"noise-floor test: reduced chi-square {result.chi2:.3f}, {test} "
+                    f"(at the floor when p >= {ACCEPT_P:g}): {'reached' if result.floor_reached else 'NOT reached'}")
     rows.append(f"{result.generations} generations, {result.evaluations} evaluations, {result.wall_s:.1f} s")
     if len(result.minima) > 1:
         m = result.minima[1]
         unit = f" {method.J_unit}" if method.J_unit else ""
-        rows.append(f"runner-up minimum: J = {m.J_raw:.6g}{unit} (reduced chi-square {m.chi2:.2f}), {m.source}")
+        p = f", p = {m.p:.2g}" if math.isfinite(m.p) else ""
+        rows.append(f"runner-up minimum: J = {m.J_raw:.6g}{unit} (reduced chi-square {m.chi2:.2f}{p}), {m.source}")
     rows.append(result.message)
     return "\n".join(rows)
 

@@ -6,7 +6,7 @@ import math
 import panel as pn
 
 from workbench.core.parameters import PARAMETERS, TUMBLER_PARAMETERS
-from workbench.fit.statistics import FLOOR_CHI2
+from workbench.fit.noise_floor import ACCEPT_P
 from workbench.methods.registry import REGISTERED
 
 HOW_TO = """
@@ -73,11 +73,19 @@ def quality_markdown():
 data (method S and the free tumbler: panel currents; method G: the antenna-axis estimates or the
 visibility deviance). Its unit: {units}.
 
-The **noise floor**: a fit has reached it when the reduced chi-square of its residuals (J per degree of
-freedom over the noise variance) is below **{FLOOR_CHI2:g}**: the model explains the data down to their
-noise. Above it the solution is a local minimum or the model misses something, and the 1-sigma values
-(from the covariance scaled by the residuals) are not to be trusted. Method G compares its axis
-residual with the estimators' expected error instead.
+The **noise floor**: a fit has reached it when its residuals are as small as the noise alone would
+make them. The test is the chi-square of the residuals (the sum of their squares over the noise
+variance) at the fit's degrees of freedom, the data points less the free parameters; the result shows
+the reduced chi-square (chi-square per degree of freedom) with its **p-value**, the chance that noise
+alone gives a misfit this large. The fit is at the floor when **p >= {ACCEPT_P:g}**. So a reduced
+chi-square of 1.10 passes over 50 points but not over 2000: with many points even a small excess is
+real. When the noise is estimated from the data (the smoothing spline, per panel), the p-value allows
+for the uncertainty of that estimate (an F test). A model simplified on purpose (method S with
+`albedo = "none"`) adds to the noise the part of the left-out albedo current the fit cannot absorb,
+computed from the case's albedo (its `[truth]` A, else its fixed A, else 0.3). Off the floor the
+solution is a local minimum or the model misses something, and the 1-sigma values (from the covariance
+scaled by the residuals) are not to be trusted. Method G tests its axis residual against the
+estimators' expected error; the free tumbler against the quantisation noise.
 
 ### Status words
 

@@ -27,7 +27,7 @@ MAX_RUNS = 10
 FINISHED, STOPPED, NOT_AT_FLOOR, FAILED = "finished", "stopped", "not at the noise floor", "failed"
 
 #: The columns of :meth:`RunHistory.frame`.
-TABLE_COLUMNS = ["run", "case", "method", "started (UTC)", "status", "J", "wall s", "plots"]
+TABLE_COLUMNS = ["run", "case", "method", "started (UTC)", "status", "J", "p (noise floor)", "wall s", "plots"]
 
 
 def run_status(result, error=None):
@@ -99,6 +99,14 @@ class Run:
     def label(self):
         """``"#3 aist-like, finished"``: how a run is named in the pickers."""
         return f"#{self.number} {self.case_name} ({self.method}), {self.status}"
+
+    @property
+    def floor_p(self):
+        """The p-value of the run's noise-floor test (NaN when failed or saved without it)."""
+        p = getattr(self.result, "floor_p", None)
+        if p is None and self.result_doc:
+            p = self.result_doc.get("noise_floor_p")
+        return float(p) if p is not None else math.nan
 
     def plots_note(self):
         """What the runs table says in its ``plots`` column."""
@@ -200,7 +208,8 @@ class RunHistory:
         """The runs table (:data:`TABLE_COLUMNS`), oldest first."""
         rows = [{"run": r.number, "case": r.case_name, "method": r.method,
                  "started (UTC)": r.started_utc.strftime("%Y-%m-%d %H:%M:%S"), "status": r.status,
-                 "J": r.J, "wall s": r.wall_s, "plots": r.plots_note()} for r in self.runs]
+                 "J": r.J, "p (noise floor)": r.floor_p, "wall s": r.wall_s, "plots": r.plots_note()}
+                for r in self.runs]
         return pd.DataFrame(rows, columns=TABLE_COLUMNS)
 
 

@@ -158,6 +158,7 @@ class RunsTab(pn.viewable.Viewer):
         """The table and the pickers from the history; ``a``, ``b``: the runs to compare."""
         frame = self.history.frame()
         frame["J"] = [_cell(v) for v in frame["J"]]
+        frame["p (noise floor)"] = ["" if not math.isfinite(v) else f"{v:.2g}" for v in frame["p (noise floor)"]]
         frame["wall s"] = ["" if not math.isfinite(v) else f"{v:.1f}" for v in frame["wall s"]]
         self.runs_table.value = frame
         opts = {r.label: r.number for r in self.history}

@@ -140,7 +140,8 @@ def run_gnss(case, state, variants, *, run, seed, noise_sigma=0.0):
         err = np.degrees(np.arccos(np.clip(np.sum(p.eta[p.valid] * sim.axis_O[p.valid], axis=1), -1, 1)))
         row = row_head(case, run, seed, variant.name, state)
         row.update(gnss_errors(res, sim, case.antenna_axis, case.center_of_pressure_m, case.torques))
-        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_reached": bool(res.floor_reached),
+        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_p": float(res.floor_p),
+                    "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
                     "generations": int(res.generations), "evaluations": int(res.evaluations),
                     "wall_s": float(wall), "sim_wall_s": float(sim_wall),
                     "noise_sigma_a": 0.0,

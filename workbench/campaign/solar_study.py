@@ -15,10 +15,10 @@ Belokonov, Kramlikh, Lomaka and Nikolaev 2019, section 5 (the references of
 Noise-free data and the noise-floor test
 ----------------------------------------
 :func:`workbench.methods.reconstruct` restarts DE (up to ``[de].restarts``
-times) until the reduced chi-square of the residuals against the known
-noise is below ``FLOOR_CHI2``. With zero noise the test needs a stand-in
-sigma, chosen per variant by what the variant's misfit at the true
-solution is:
+times) until the p-value of the residual chi-square against the known
+noise reaches :data:`~workbench.fit.noise_floor.ACCEPT_P`. With zero noise
+the test needs a stand-in sigma, chosen per variant by what the variant's
+misfit at the true solution is:
 
 * a variant that fits with the simulation's own model (``exact``, the
   ``albedo`` variant) reaches ~0 at the truth (measured 2e-7 A RMS: the
@@ -26,13 +26,16 @@ solution is:
   simulated noise when there is some). With the nominal 0.01 A instead, a
   wrong minimum was accepted on a 15-minute arc
   (87 deg off at 0.006 A RMS, measured);
-* a variant with a different model (``no-albedo``) cannot go below its
-  model error (measured 0.004 A RMS for A = 0.1 on the 68-minute arc), so it
-  is tested against a nominal sensor noise: the case's ``[telemetry]
-  noise_sigma_a``, else :data:`NOMINAL_NOISE_A` (0.01 A). Its local minima
-  (reduced chi-square 50-600 against 0.01 A, measured) still restart DE,
-  while its model error passes: that error is what the study measures, not
-  a failed search.
+* the ``no-albedo`` variant leaves the albedo current out on purpose; the
+  method adds the part of it the fit cannot absorb to the noise as a model
+  error (``docs/design.md``, section 9), so it is tested against the same
+  :data:`EXACT_FLOOR_A` plus that model error. Against the nominal 0.01 A
+  it used before, a wrong fit 151 deg from the truth passed at reduced
+  chi-square 1.10, while the correct fits' misfit is 0.004 A RMS;
+* a variant with another approximate model whose error the method does not
+  know (``view-factor``) is tested against a nominal sensor noise: the
+  case's ``[telemetry] noise_sigma_a``, else :data:`NOMINAL_NOISE_A`
+  (0.01 A).
 """
 
 from __future__ import annotations
@@ -145,18 +148,24 @@ def run_solar(case, state, variants, *, run, seed, noise_sigma=0.0):
     nominal = case.noise_sigma_a if case.noise_sigma_a is not None else np.full(k, NOMINAL_NOISE_A)
     rows = []
     for variant in variants:
-        if variant.exact:
+        fit = variant.fit_case(case)
+        if variant.exact or fit.albedo == "none":
+            # no-albedo: the method adds its model error (module docstring)
             floor = np.full(k, noise_sigma if noise_sigma > 0 else EXACT_FLOOR_A)
         else:
             floor = np.maximum(nominal, noise_sigma)
-        fit = variant.fit_case(case).replace(noise_sigma_a=floor)
+        fit = fit.replace(noise_sigma_a=floor)
+        if fit.albedo == "none":
+            # the model error is computed with the albedo the data were simulated with
+            fit = fit.replace(truth={**(fit.truth or {}), "A": truth["A"]})
         fit.de.seed = state["de_seed"]
         t1 = time.perf_counter()
         res = reconstruct(fit, telemetry=tel)
         wall = time.perf_counter() - t1
         row = row_head(case, run, seed, variant.name, state)
         row.update(solar_errors(res, sim))
-        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_reached": bool(res.floor_reached),
+        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_p": float(res.floor_p),
+                    "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
                     "generations": int(res.generations), "evaluations": int(res.evaluations),
                     "wall_s": float(wall), "sim_wall_s": float(sim_wall),
                     "noise_sigma_a": float(noise_sigma), "floor_sigma_a": float(np.max(floor))})

@@ -18,6 +18,7 @@ from workbench.core.frames import (
 )
 from workbench.core.orbit import utc_iso
 from workbench.core.parameters import PARAMETERS
+from workbench.fit.noise_floor import ACCEPT_P
 from workbench.io.case import case_to_dict
 
 
@@ -93,7 +94,14 @@ class FitResult:
     chi2 : float
         The noise-floor statistic (reduced chi-square or its analogue).
     floor_reached : bool
-        ``chi2`` below :data:`~workbench.fit.statistics.FLOOR_CHI2`.
+        ``floor_p`` at least :data:`~workbench.fit.noise_floor.ACCEPT_P`.
+    floor_p : float
+        p-value of the noise-floor test (:mod:`workbench.fit.noise_floor`);
+        NaN when unknown (a result saved without it).
+    floor_dof : int
+        Its degrees of freedom ``n_data - n_free`` (0 when unknown).
+    floor_noise_dof : float
+        Degrees of freedom of the noise estimate (``inf``: known noise).
     generations, evaluations : int
         DE generations over all runs; model evaluations.
     wall_s : float
@@ -132,6 +140,9 @@ class FitResult:
     cancelled: bool = False
     message: str = ""
     problem: object = None
+    floor_p: float = math.nan
+    floor_dof: int = 0
+    floor_noise_dof: float = math.inf
 
     @property
     def q0(self):
@@ -158,10 +169,12 @@ class FitResult:
             "wall_s": self.wall_s,
             "history": [[int(g), float(j)] for g, j in self.history],
             "chi2_reduced": self.chi2, "noise_floor_reached": self.floor_reached,
+            "noise_floor_p": self.floor_p, "noise_floor_dof": self.floor_dof or None,
+            "noise_floor_noise_dof": self.floor_noise_dof, "noise_floor_level": ACCEPT_P,
             "message": self.message, "cancelled": self.cancelled,
             "free": list(self.names),
             "correlation": [[float(c) for c in row] for row in self.correlation],
-            "minima": [{"J": m.J_raw, "chi2_reduced": m.chi2, "source": m.source,
+            "minima": [{"J": m.J_raw, "chi2_reduced": m.chi2, "noise_floor_p": m.p, "source": m.source,
                         "angle_from_best_deg": math.degrees(float(quaternion_distance(self.q[0], m.q0))),
                         "values": {n: float(v) for n, v in zip(self.names, m.x, strict=True)}}
                        for m in self.minima[1:]],

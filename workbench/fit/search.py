@@ -12,7 +12,7 @@ reliably:
 * after each DE run, the rotations of the best solution about an axis the
   data fix poorly (the Sun line at t0 for method S, the antenna axis for
   method G; ``docs/design.md``, section 8), each polished locally;
-* a noise-floor test (:data:`~workbench.fit.statistics.FLOOR_CHI2`) and
+* a noise-floor test (the p-value of :mod:`workbench.fit.noise_floor`) and
   restarts from new random populations until the floor is reached or the
   budget is spent; the distinct minima found are reported;
 * a final least-squares polish with the covariance from its Jacobian,
@@ -36,9 +36,10 @@ from workbench.core.errors import InputError
 from workbench.core.frames import quaternion_distance
 from workbench.fit.attitude import wrap_free
 from workbench.fit.de import DESolver
+from workbench.fit.noise_floor import at_floor
 from workbench.fit.polish import polish, steps
 from workbench.fit.progress import Progress
-from workbench.fit.statistics import FLOOR_CHI2, central_jacobian, covariance
+from workbench.fit.statistics import central_jacobian, covariance
 from workbench.fit.stop import StopRule
 
 #: Angles tried about the poorly fixed axis at t0 (``docs/design.md``, section 8).
@@ -50,7 +51,12 @@ DISTINCT_DEG = 5.0
 
 @dataclass
 class Minimum:
-    """A local minimum found (after polish)."""
+    """A local minimum found (after polish).
+
+    ``chi2`` is the reduced chi-square of the noise-floor test, ``p`` its
+    p-value at ``dof`` degrees of freedom against a noise estimate with
+    ``noise_dof`` (:mod:`workbench.fit.noise_floor`; ``inf``: known).
+    """
 
     x: np.ndarray
     J: float
@@ -58,6 +64,14 @@ class Minimum:
     chi2: float
     q0: np.ndarray
     source: str
+    p: float = math.nan
+    dof: int = 0
+    noise_dof: float = math.inf
+
+    @property
+    def at_floor(self):
+        """The noise-floor verdict: ``p`` at least :data:`~workbench.fit.noise_floor.ACCEPT_P`."""
+        return at_floor(self.p)
 
 
 def stop_rule(de, strategy):
@@ -164,7 +178,7 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
     Each DE run's best is turned about ``axis_name`` by ``rotations(x)``
     (the directions the data cannot fix; robust strategy only) and each
     candidate polished; distinct minima (> 5 deg apart at t0) are kept.
-    Restarts stop once the best reaches the noise floor (:data:`FLOOR_CHI2`).
+    Restarts stop once the best reaches the noise floor (:attr:`Minimum.at_floor`).
 
     Parameters
     ----------
@@ -214,7 +228,7 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
             found.append(minimum(problem, wrap_free(pmap, run.x), f"de seed {de.seed + k}"))
         _merge(minima, found)
         report(scan_stage, minima[0].x, minima[0].J)
-        if minima[0].chi2 < FLOOR_CHI2:
+        if minima[0].at_floor:
             break
     return Search(minima=minima, history=history, generations=state["generations"], message=message,
                   report=report)

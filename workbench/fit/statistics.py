@@ -1,4 +1,4 @@
-"""The statistics of a least-squares estimate: the noise-floor threshold, the
+"""The statistics of a least-squares estimate: the legacy noise-floor threshold, the
 Jacobian by central differences, the covariance scaled by the residual and
 its heteroskedasticity- and autocorrelation-consistent (sandwich) variant."""
 
@@ -8,8 +8,9 @@ import math
 
 import numpy as np
 
-#: A fit "reaches the noise floor" when the reduced chi-square of the raw
-#: residuals is below this (local minima measured here sit at 2x-100x).
+#: The fixed reduced chi-square below which results saved before the
+#: noise-floor p-value (:mod:`workbench.fit.noise_floor`) were judged at the
+#: floor; read only to explain such a result (``workbench export``).
 FLOOR_CHI2 = 1.5
 
 

@@ -76,6 +76,11 @@ class Resampled:
         spline, ``tr(H)``.
     n_samples : ndarray of int, shape (k,)
         Raw samples smoothed per channel.
+    noise_dof : ndarray, shape (k,)
+        Degrees of freedom of each channel's noise estimate: the spline's
+        residual dof ``sum (m - tr H)`` over its segments, or
+        :func:`pseudo_residual_dof` of the pseudo-residuals when not
+        resolved; ``inf`` for a given sigma, NaN without samples.
     """
 
     t_grid: np.ndarray
@@ -88,6 +93,7 @@ class Resampled:
     lam: list[list[float]] = field(default_factory=list)
     dof: list[list[float]] = field(default_factory=list)
     n_samples: np.ndarray | None = None
+    noise_dof: np.ndarray | None = None
 
     def to_frame(self, columns: Iterable[str] | None = None) -> pd.DataFrame:
         """The grid values as a DataFrame indexed by ``t_grid`` (NaN = no data)."""
@@ -294,6 +300,19 @@ def estimate_noise_sigma_differences(t: NDArray[np.float64], y: NDArray[np.float
     return _trimmed_sigma(e, e.size) if e.size else math.nan
 
 
+def pseudo_residual_dof(n: int) -> float:
+    """Effective degrees of freedom of the pseudo-residual variance estimate
+    (:func:`estimate_noise_sigma_differences`) from ``n`` pseudo-residuals.
+
+    On a uniform grid consecutive pseudo-residuals ``(y_{i-1} - 2 y_i +
+    y_{i+1}) / sqrt 6`` are correlated, ``rho_1 = -2/3``, ``rho_2 = 1/6``, so
+    the variance of their mean square is ``2 sigma^4 (1 + 2 (rho_1^2 +
+    rho_2^2)) / n`` and ``nu = n / (1 + 2 (4/9 + 1/36)) = 18 n / 35``
+    (*derived here*).
+    """
+    return max(18.0 * float(n) / 35.0, 1.0)
+
+
 def _pseudo_residuals(t, y):
     """Gasser et al. (1986) pseudo-residuals scaled to the noise variance."""
     t = np.asarray(t, float)
@@ -428,17 +447,18 @@ def smooth_and_resample(t_s: ArrayLike, currents: ArrayLike, grid_step_s: float 
         channels.append(_smooth_channel(t_s[valid[:, ch]], y_all[valid[:, ch], ch], t_grid, values[:, ch],
                                         max_gap_s, break_times, smoothing, criterion, sigma))
     sigma_out = np.full(k, np.nan)
+    dof_out = np.full(k, np.nan)
     for ch, c in enumerate(channels):
         if given_sigma is not None:
-            sigma_out[ch] = given_sigma[ch]
+            sigma_out[ch], dof_out[ch] = given_sigma[ch], math.inf
         elif c.n_samples:
-            sigma_out[ch] = c.noise_sigma
+            sigma_out[ch], dof_out[ch] = c.noise_sigma, c.noise_dof
     mask = np.isfinite(values)
     return Resampled(t_grid=t_grid, values=values, mask=mask, noise_sigma=sigma_out,
                      resolved=np.array([c.resolved for c in channels], dtype=bool),
                      segments=[c.segments for c in channels], dropped=[c.dropped for c in channels],
                      lam=[c.lam for c in channels], dof=[c.dof for c in channels],
-                     n_samples=np.array([c.n_samples for c in channels], dtype=int))
+                     n_samples=np.array([c.n_samples for c in channels], dtype=int), noise_dof=dof_out)
 
 
 def _smoothing_criterion(smoothing, given_sigma):
@@ -480,6 +500,8 @@ class _SmoothedChannel:
     resolved: bool
     #: from the residuals; NaN without samples or when the channel's sigma was given
     noise_sigma: float
+    #: degrees of freedom of ``noise_sigma`` (NaN with it)
+    noise_dof: float = math.nan
 
 
 def _smooth_channel(t, y, t_grid, out, max_gap_s, break_times, smoothing, criterion, sigma):
@@ -509,13 +531,13 @@ def _smooth_channel(t, y, t_grid, out, max_gap_s, break_times, smoothing, criter
         dof_res += ys.size - df
         n_used += ys.size
     resolved = bool(n_used) and bool(dof_res >= MIN_RESIDUAL_DOF_FRACTION * n_used)
-    noise = math.nan
+    noise = noise_dof = math.nan
     if n_used and sigma is None:        # a given sigma is returned unchanged
         if resolved:
-            noise = _trimmed_sigma(np.concatenate(residuals), dof_res)
+            noise, noise_dof = _trimmed_sigma(np.concatenate(residuals), dof_res), float(dof_res)
         else:
             # Pseudo-residuals per segment, so that none spans a gap.
             e = np.concatenate(pseudo)
-            noise = _trimmed_sigma(e, e.size)
+            noise, noise_dof = _trimmed_sigma(e, e.size), pseudo_residual_dof(e.size)
     return _SmoothedChannel(segments=segments, dropped=dropped, lam=lams, dof=dofs, n_samples=n_used,
-                            resolved=resolved, noise_sigma=noise)
+                            resolved=resolved, noise_sigma=noise, noise_dof=noise_dof)

@@ -24,6 +24,7 @@ import numpy as np
 from workbench import __version__
 from workbench.core.errors import InputError
 from workbench.core.parameters import PARAMETERS
+from workbench.fit.noise_floor import ACCEPT_P, at_floor, describe
 from workbench.fit.statistics import FLOOR_CHI2
 from workbench.io.aem import AemSegment, format_aem, write_aem
 from workbench.methods.registry import REGISTERED, TUMBLER
@@ -133,8 +134,11 @@ def _header_comments(d, method, frame_key):
     made = doc.get("workbench_version", "?")
     chi2 = doc.get("chi2_reduced", doc.get("chi2_quantisation"))
     floor = doc.get("noise_floor_reached")
-    if floor is None and isinstance(chi2, (int, float)):
-        floor = chi2 < FLOOR_CHI2
+    p = doc.get("noise_floor_p")
+    if floor is None and isinstance(p, (int, float)):
+        floor = at_floor(p)
+    elif floor is None and isinstance(chi2, (int, float)):
+        floor = chi2 < FLOOR_CHI2       # a result saved before the p-value
     verdict = ("reached the noise floor" if floor else
                "did NOT reach the noise floor: the attitude may be a wrong minimum")
     unit = f" {method.J_unit}" if method.J_unit else ""
@@ -146,12 +150,24 @@ def _header_comments(d, method, frame_key):
     lines = [f"Made by the attitude reconstruction workbench {__version__} from a result of workbench {made}.",
              f"Method {method.letter} ({method.label}), case {d.get('case', 'case', 'name')}.",
              f"Fit quality: J = {J_text} over {n} points, sigma_fit = {sig_text}, chi-square {chi2_text} "
-             f"(floor below {FLOOR_CHI2:g}): {verdict}.",
+             f"({_floor_rule(doc)}): {verdict}.",
              "Estimates at t0 with 1-sigma: " + "; ".join(_estimates(d)) + ".",
              f"Fit message: {doc.get('message', '')}"]
     if doc.get("cancelled"):
         lines.append("The fit was stopped before it finished: the best solution so far.")
     return lines
+
+
+def _floor_rule(doc):
+    """How the saved verdict was reached: the p-value and its level, or the
+    fixed threshold of results saved before the p-value."""
+    p, dof = doc.get("noise_floor_p"), doc.get("noise_floor_dof")
+    if not isinstance(p, (int, float)):
+        return f"floor below {FLOOR_CHI2:g}"
+    nu = doc.get("noise_floor_noise_dof")
+    level = doc.get("noise_floor_level", ACCEPT_P)
+    return (describe(p, dof if isinstance(dof, int) else 0, nu if isinstance(nu, (int, float)) else math.inf)
+            or f"p = {p:.2g}") + f", at the floor when p >= {level:g}"
 
 
 def aem_segment(doc, frame=None, source="result JSON"):

@@ -30,10 +30,10 @@ from workbench.core.sensors import (
     visible,
 )
 from workbench.fit.attitude import attitude_to_params, full_attitude_box, initial_quaternion, rotations_about
+from workbench.fit.noise_floor import ACCEPT_P, FloorTest, chi2_p_value
 from workbench.fit.results import FitResult, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
 from workbench.fit.statistics import (
-    FLOOR_CHI2,
     central_hessian,
     covariance,
     hac_covariance,
@@ -241,13 +241,28 @@ class GnssProblem:
         return float(math.sqrt(np.mean(np.concatenate(sq))))
 
     def axis_chi2(self, x):
-        """Axis residual of ``x`` over its expected size: mean ``|zeta - eta|^2``
-        divided by the square of :meth:`expected_axis_error` (about 1 at the
-        true minimum; the noise-floor test of method G)."""
+        """Axis residual of ``x`` over its expected size: the reduced chi-square of
+        :meth:`axis_floor_test` (about 1 at the true minimum)."""
+        return self.axis_floor_test(x).reduced
+
+    def axis_floor_test(self, x):
+        """The noise-floor test of method G at ``x``
+        (:class:`workbench.fit.noise_floor.FloorTest`).
+
+        Each axis residual has 2 degrees of freedom (:attr:`n_dof`) and the
+        bootstrap RMS :meth:`expected_axis_error` ``sigma_a``, so each of
+        its tangent components has variance ``sigma_a^2 / 2``:
+        ``chi2_sum = sum |zeta - eta|^2 / (sigma_a^2 / 2)`` at ``2 n - n_free``
+        degrees of freedom, tested as with a known noise (the bootstrap's
+        draws make its own error small).
+        """
         r = self.axis_residuals(self.zeta(np.atleast_2d(x)))[0]
         floor = self.expected_axis_error(x)
         self.sigma_axis = floor
-        return float((r @ r) / max(int(self.valid.sum()), 1) / max(floor, 1e-9) ** 2)
+        chi2_sum = float(r @ r) / (0.5 * max(floor, 1e-9) ** 2)
+        dof = max(self.n_dof - self.pmap.n_free, 1)
+        return FloorTest(chi2_sum=chi2_sum, dof=dof, noise_dof=math.inf,
+                         p_value=chi2_p_value(chi2_sum, dof))
 
     def misclassified(self, x):
         """Fraction of usable pairs the model at ``x`` gets wrong (tracked vs in the cone)."""
@@ -398,7 +413,9 @@ def gnss_minimum(problem, x, source):
     """The minimum at ``x``: J and the axis noise-floor statistic."""
     q0 = initial_quaternion(problem.pmap, x)
     J = float(problem.objective(x[None, :])[0])
-    return Minimum(x=np.array(x), J=J, J_raw=J, chi2=problem.axis_chi2(x), q0=q0, source=source)
+    test = problem.axis_floor_test(x)
+    return Minimum(x=np.array(x), J=J, J_raw=J, chi2=test.reduced, q0=q0, source=source,
+                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
 
 
 def axis_rotations(problem, x):
@@ -444,14 +461,15 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     zeta = problem.zeta(x[None, :])[0]
     J = float(res @ res)
     sigma_fit = math.sqrt(J / max(problem.n_dof - pmap.n_free, 1))
-    floor = final.chi2 < FLOOR_CHI2
+    floor = final.at_floor
     message = search.message
     if not message:
-        rms = math.degrees(problem.sigma_axis) * math.sqrt(final.chi2)
-        message = (f"axis residual {rms:.1f} deg RMS: at the estimator's error level" if floor else
+        rms = math.degrees(problem.sigma_axis) * math.sqrt(float(res @ res) / max(int(problem.valid.sum()), 1)
+                                                           / max(problem.sigma_axis, 1e-9) ** 2)
+        test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
+        message = (f"axis residual {rms:.1f} deg RMS: at the estimator's error level ({test})" if floor else
                    f"fit did NOT reach the estimator's error level (axis residual {rms:.1f} deg RMS, "
-                   f"reduced chi-square {final.chi2:.2f} >= {FLOOR_CHI2}); the solution may be a "
-                   "local minimum")
+                   f"{test} < {ACCEPT_P:g}); the solution may be a local minimum")
     return GnssResult(
         case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
         correlation=est.correlation, J=J, n_points=problem.n_points, sigma_fit=sigma_fit,
@@ -459,6 +477,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
         evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
         message=message, problem=problem,
+        floor_p=final.p, floor_dof=final.dof, floor_noise_dof=final.noise_dof,
         axis_model_O=antenna_axis_orbital(q[0], problem.axis_B), axis_fit=zeta,
         axis_noise_rad=float(problem.sigma_axis), misclassified=problem.misclassified(x),
         sigma_method=problem.sigma_method)

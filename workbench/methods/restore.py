@@ -124,9 +124,25 @@ def _history(d):
     return out
 
 
+def _floor_test(d):
+    """The saved noise-floor test: p-value, dof, the noise estimate's dof.
+
+    Results saved before the test was a p-value have none of its keys: NaN,
+    0 and ``inf`` then (the verdict is still ``noise_floor_reached``)."""
+    p = d.number("noise_floor_p") if "noise_floor_p" in d.doc else math.nan
+    dof = d.doc.get("noise_floor_dof")
+    if dof is not None and (isinstance(dof, bool) or not isinstance(dof, int)):
+        d.fail("noise_floor_dof", f"expected an integer, got {type(dof).__name__}")
+    nu = d.doc.get("noise_floor_noise_dof")
+    nu = math.inf if nu is None else d.number("noise_floor_noise_dof")
+    return p, int(dof or 0), nu
+
+
 def _minima(d, pmap, x, J, chi2):
     """The saved estimate first, then the other distinct minima the fit reported."""
-    out = [Minimum(x=x, J=J, J_raw=J, chi2=chi2, q0=initial_quaternion(pmap, x), source="the saved estimate")]
+    p, dof, nu = _floor_test(d)
+    out = [Minimum(x=x, J=J, J_raw=J, chi2=chi2, q0=initial_quaternion(pmap, x), source="the saved estimate",
+                   p=p, dof=dof, noise_dof=nu)]
     for i, m in enumerate(d.listing("minima")):
         md = _Doc(m, d.source, f"{d.where}.minima[{i}]")
         vals = md.get("values")
@@ -135,7 +151,8 @@ def _minima(d, pmap, x, J, chi2):
         xm = np.array([md.number(f"values.{n}", vals[n]) for n in pmap.free], dtype=float)
         Jm = md.number("J")
         out.append(Minimum(x=xm, J=Jm, J_raw=Jm, chi2=md.number("chi2_reduced"),
-                           q0=initial_quaternion(pmap, xm), source=md.text("source")))
+                           q0=initial_quaternion(pmap, xm), source=md.text("source"),
+                           p=md.number("noise_floor_p") if "noise_floor_p" in m else math.nan))
     return out
 
 
@@ -145,6 +162,7 @@ def _common(d, problem):
     pmap = problem.pmap
     x, sigma = _estimate(d, pmap)
     J, chi2 = d.number("J"), d.number("chi2_reduced")
+    p, dof, nu = _floor_test(d)
     q, w = problem.histories(x[None, :])
     return x, dict(
         case=problem.case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=sigma,
@@ -153,7 +171,7 @@ def _common(d, problem):
         generations=d.integer("generations"), evaluations=d.integer("evaluations"),
         wall_s=d.number("wall_s"), history=_history(d), minima=_minima(d, pmap, x, J, chi2),
         t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=d.flag("cancelled"), message=d.text("message"),
-        problem=problem)
+        problem=problem, floor_p=p, floor_dof=dof, floor_noise_dof=nu)
 
 
 def _restore_solar(case, telemetry, d):
@@ -165,7 +183,19 @@ def _restore_solar(case, telemetry, d):
     return SolarResult(
         **common, J_smoothed=d.number("J_smoothed"), n_smoothed=d.integer("n_smoothed"),
         sigma_rel=d.number("sigma_rel"), noise_sigma=np.array(noise, dtype=float),
+        model_error_sigma=_model_error(d, len(noise)),
         model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0])
+
+
+def _model_error(d, k):
+    """The saved model-error sigmas of a fit without albedo (None: none, or an older result)."""
+    v = d.doc.get("model_error_sigma_a")
+    if v is None:
+        return None
+    vals = [d.number("model_error_sigma_a", x) for x in d.listing("model_error_sigma_a")]
+    if len(vals) != k:
+        d.fail("model_error_sigma_a", f"expected {k} numbers (one per panel)")
+    return np.array(vals, dtype=float)
 
 
 def _restore_gnss(case, telemetry, d):

@@ -29,14 +29,21 @@ from workbench.core.forward import ParameterMap, attitude_at, attitude_histories
 from workbench.core.frames import euler_from_quaternion, quaternion_distance, wrap_angle
 from workbench.core.sensors import panel_currents_batch
 from workbench.fit.attitude import initial_quaternion, rotations_about
+from workbench.fit.noise_floor import ACCEPT_P, channel_floor_test, unabsorbed_model_error, von_neumann_dof
+from workbench.fit.polish import steps
 from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
-from workbench.fit.statistics import FLOOR_CHI2
+from workbench.fit.statistics import central_jacobian
 from workbench.io.case import Parameter
 from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
 
 #: Angles tried about the Sun line at t0 (``docs/design.md``, section 8).
 SUN_LINE_STEP_DEG = ROTATION_STEP_DEG
+
+#: The albedo the model error of a fit without albedo is computed with when the
+#: case names none (no [truth] A, A not fixed): the Earth's global mean,
+#: a0 = 0.303 of North, Cahalan and Coakley 1981 (``docs/design.md``, section 5).
+REFERENCE_ALBEDO = 0.3
 
 
 # --------------------------------------------------------------------------
@@ -63,6 +70,13 @@ class Problem:
         Raw currents at the sample times, NaN where missing.
     noise_sigma : ndarray (k,)
         Noise of each channel estimated from the data, A.
+    noise_dof : ndarray (k,)
+        Degrees of freedom of ``noise_sigma`` (``inf``: given by the case;
+        NaN: estimated from the fit's residuals).
+    omitted_albedo : float or None
+        For a fit without albedo (a deliberately simplified model), the
+        albedo A of the current it leaves out, whose unabsorbed part enters
+        the noise-floor test as a model error (:meth:`model_error_sigma`).
     telemetry : object
         The telemetry as read (for display).
     resampled : object
@@ -78,6 +92,8 @@ class Problem:
     y_raw: np.ndarray
     noise_sigma: np.ndarray
     noise_source: str = "case"
+    noise_dof: np.ndarray | None = None
+    omitted_albedo: float | None = None
     fit_on: str = "smoothed"
     telemetry: object = None
     resampled: object = None
@@ -128,18 +144,54 @@ class Problem:
         self.evaluations += len(X)
         return model_currents(self.arc, self.case, self.pmap.full(X))
 
-    def raw_currents(self, X):
-        """Model currents (S, m, k) at the raw sample times."""
-        P = self.pmap.full(np.atleast_2d(X))
+    def _sample_attitudes(self, P):
+        """Quaternions (S, m, 4) at the raw sample times of the full parameters ``P``."""
         self.evaluations += len(P["wx"])
         q, w = attitude_histories(self.arc, self.case, P)
         if self._on_grid is not None:
-            qs = q[:, self._on_grid]
-        else:
-            qs = attitude_at(self.arc, q, w, self.samples.t)
+            return q[:, self._on_grid]
+        return attitude_at(self.arc, q, w, self.samples.t)
+
+    def raw_currents(self, X):
+        """Model currents (S, m, k) at the raw sample times."""
+        P = self.pmap.full(np.atleast_2d(X))
+        qs = self._sample_attitudes(P)
         s = self.samples
         return panel_currents_batch(qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a,
                                     P["A"], s.albedo_model, s.albedo_terms)
+
+    def omitted_currents(self, x):
+        """The Lambertian albedo current (m, k) at ``x`` that a fit without albedo leaves
+        out, with A = :attr:`omitted_albedo` (``docs/design.md``, section 9)."""
+        if getattr(self, "_lambert_samples", None) is None:
+            self._lambert_samples = prepare_arc(self.case, epoch=self.samples.epoch, t=self.samples.t,
+                                                albedo_model="lambert")
+        s = self._lambert_samples
+        qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(x)))
+        args = (qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a)
+        lit = panel_currents_batch(*args, np.array([self.omitted_albedo]), s.albedo_model, s.albedo_terms)
+        dark = panel_currents_batch(*args, np.zeros(1), s.albedo_model, s.albedo_terms)
+        return (lit - dark)[0]
+
+    def model_error_sigma(self, x):
+        """Model-error sigma per channel (k,) of a fit without albedo at ``x``, A.
+
+        The albedo current left out (:meth:`omitted_currents`) minus what
+        the free parameters absorb of it, linearised at ``x``
+        (:func:`workbench.fit.noise_floor.unabsorbed_model_error`); per channel
+        ``b_k^2 = sum_i (M g)_ki^2 / (n_k (1 - n_free / n))``. None when the
+        model is not simplified.
+        """
+        if self.omitted_albedo is None:
+            return None
+        valid = np.isfinite(self.y_raw)
+        g = self.omitted_currents(x)
+        jac = central_jacobian(self.raw_residuals, np.asarray(x, dtype=float), steps(self.pmap))
+        mg = np.full(g.shape, np.nan)
+        mg[valid] = unabsorbed_model_error(jac, g[valid])
+        n_k = valid.sum(axis=0)
+        share = 1.0 - self.pmap.n_free / max(int(valid.sum()), 1)
+        return np.sqrt(np.nansum(mg ** 2, axis=0) / np.maximum(n_k * share, 1.0))
 
     def raw_residuals(self, X):
         """Residuals (S, m_valid) model - measured at the valid raw samples."""
@@ -167,9 +219,25 @@ class Problem:
         estimate take the successive-difference estimate of these residuals
         (:func:`residual_noise_sigma`).
         """
-        sig = self.effective_noise(residuals)
-        dof = max(self.n_raw - self.pmap.n_free, 1)
-        return float(np.nansum((residuals / sig[None, :]) ** 2) / dof)
+        return self.floor_test(residuals).reduced
+
+    def effective_noise_dof(self, residuals):
+        """Degrees of freedom (k,) of :meth:`effective_noise`: the case's (``inf``),
+        the spline's residual dof, or von Neumann's for the residual estimate."""
+        nu = np.full(len(self.noise_sigma), math.inf) if self.noise_dof is None else \
+            np.asarray(self.noise_dof, dtype=float)
+        fill = ~np.isfinite(self.noise_sigma) | np.isnan(nu)
+        n_k = np.isfinite(residuals).sum(axis=0)
+        return np.where(fill, [von_neumann_dof(n) for n in n_k], nu)
+
+    def floor_test(self, residuals, x=None):
+        """The noise-floor test (:func:`workbench.fit.noise_floor.channel_floor_test`)
+        of raw residuals (m, k): the channels' noise and its degrees of freedom,
+        and, for a fit without albedo at ``x``, the model error
+        (:meth:`model_error_sigma`)."""
+        b = self.model_error_sigma(x) if x is not None else None
+        return channel_floor_test(residuals, self.effective_noise(residuals), self.pmap.n_free,
+                                  self.effective_noise_dof(residuals), b)
 
 
 def _read_case_telemetry(case):
@@ -203,6 +271,7 @@ def build_problem(case, telemetry=None, albedo_model=None):
         raise InputError("BIRDS telemetry has relative times only and no orbit: use "
                          "[case].frame = \"inertial-sun\" (the free-tumbler model)", case.source,
                          "key [case].frame")
+    original = case
     case = fix_dead_parameters(case, albedo_model or case.albedo)
     _check_inertia_box(case)
     if telemetry is None:
@@ -250,13 +319,16 @@ def build_problem(case, telemetry=None, albedo_model=None):
     if np.isfinite(y_raw).sum() <= pmap.n_free:
         raise InputError(f"{int(np.isfinite(y_raw).sum())} samples cannot determine {pmap.n_free} "
                          "free parameters", telemetry.source)
+    k = y_raw.shape[1]
     if case.noise_sigma_a is not None:
         noise, noise_source = np.asarray(case.noise_sigma_a, dtype=float), "case"
+        noise_dof = np.full(k, math.inf)
     else:
         # the spline's estimate where the samples resolve the signal; elsewhere
         # (coarse sampling of a fast tumbler) it is only an upper bound, and the
         # fit's own residuals give the floor (see residual_noise_sigma)
         noise = np.where(rs.resolved, np.asarray(rs.noise_sigma, dtype=float), np.nan)
+        noise_dof = np.where(rs.resolved, np.asarray(rs.noise_dof, dtype=float), np.nan)
         noise_source = "smoothing spline" if np.all(rs.resolved) else "smoothing spline + residuals"
     # What DE fits: "auto" is the smoothed grid for the published strategy
     # (``docs/design.md``, section 5) and the raw samples for the robust one.
@@ -269,8 +341,18 @@ def build_problem(case, telemetry=None, albedo_model=None):
     if fit_on == "auto":
         fit_on = "smoothed" if case.de.strategy == "published" else "raw"
     return Problem(case=case, pmap=pmap, arc=arc, y=y, w=w, samples=samples, y_raw=y_raw,
-                   noise_sigma=noise, noise_source=noise_source, fit_on=fit_on,
-                   telemetry=telemetry, resampled=rs)
+                   noise_sigma=noise, noise_source=noise_source, noise_dof=noise_dof,
+                   omitted_albedo=omitted_albedo(original) if (albedo_model or case.albedo) == "none" else None,
+                   fit_on=fit_on, telemetry=telemetry, resampled=rs)
+
+
+def omitted_albedo(case):
+    """The albedo A of the current a fit without albedo leaves out: the case's
+    ``[truth]`` A, else its fixed A, else :data:`REFERENCE_ALBEDO`."""
+    if case.truth and "A" in case.truth:
+        return float(case.truth["A"])
+    a = case.parameters["A"]
+    return float(a.value) if a.fixed and a.value and a.value > 0 else REFERENCE_ALBEDO
 
 
 def current_limits(case):
@@ -369,6 +451,9 @@ class SolarResult(FitResult):
         Model currents on the model grid ``t``, A.
     model_raw : ndarray (m, k)
         Model currents at the raw sample times, A.
+    model_error_sigma : ndarray (k,) or None
+        For a fit without albedo, the model-error sigma of each panel the
+        noise-floor test added to its noise (:meth:`Problem.model_error_sigma`), A.
     """
 
     J_smoothed: float
@@ -377,6 +462,7 @@ class SolarResult(FitResult):
     noise_sigma: np.ndarray
     model_grid: np.ndarray
     model_raw: np.ndarray
+    model_error_sigma: np.ndarray | None = None
 
     def to_json(self):
         """The result JSON document of ``docs/formats.md`` (plus diagnostics)."""
@@ -386,7 +472,9 @@ class SolarResult(FitResult):
             "de_objective": self.problem.fit_on if self.problem else None})
         doc = insert_after(doc, "noise_floor_reached", {
             "noise_sigma_a": [float(s) for s in self.noise_sigma],
-            "noise_source": self.problem.noise_source if self.problem else None})
+            "noise_source": self.problem.noise_source if self.problem else None,
+            "model_error_sigma_a": None if self.model_error_sigma is None else
+            [float(s) for s in self.model_error_sigma]})
         return jsonable(doc)
 
 
@@ -419,7 +507,9 @@ def solar_minimum(problem, x, source):
     J_raw = float(np.nansum(r * r))
     # the objective is J_raw itself when DE fits the raw samples
     J = J_raw if problem.fit_on == "raw" else float(problem.objective(x[None, :])[0])
-    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=problem.chi2(r), q0=q0, source=source)
+    test = problem.floor_test(r, x)
+    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=test.reduced, q0=q0, source=source,
+                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
 
 
 def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, problem=None):
@@ -457,13 +547,16 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     n_raw = len(res)
     J_raw = float(res @ res)
     sigma_fit = math.sqrt(J_raw / max(n_raw - pmap.n_free, 1))
-    floor = final.chi2 < FLOOR_CHI2
+    floor = final.at_floor
     model_raw = problem.raw_currents(x[None, :])[0]
     model_grid = problem.grid_currents(x[None, :])[0]
+    model_error = problem.model_error_sigma(x)
+    test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
+    simplified = " with the model error of the albedo left out" if model_error is not None else ""
     message = search.message or (
-        "fit reached the noise floor" if floor else
-        f"fit did NOT reach the noise floor (reduced chi-square {final.chi2:.2f} >= "
-        f"{FLOOR_CHI2}); the solution may be a local minimum")
+        f"fit reached the noise floor ({test}{simplified})" if floor else
+        f"fit did NOT reach the noise floor ({test} < {ACCEPT_P:g}{simplified}); "
+        "the solution may be a local minimum")
     return SolarResult(
         case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
         correlation=est.correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
@@ -471,6 +564,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
         message=message, problem=problem,
+        floor_p=final.p, floor_dof=final.dof, floor_noise_dof=final.noise_dof, model_error_sigma=model_error,
         J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
         n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
         noise_sigma=problem.effective_noise(model_raw - problem.y_raw),

@@ -37,6 +37,7 @@ from workbench import campaign
 from workbench.core.errors import InputError
 from workbench.core.forward import attitude_at
 from workbench.core.frames import attitude_matrix, euler_from_quaternion, wrap_angle
+from workbench.fit.noise_floor import describe
 from workbench.io.atomic import write_text_atomic
 from workbench.io.case import PARAMETERS, TUMBLER_PARAMETERS
 from workbench.methods.registry import GNSS, TUMBLER, method_of_result
@@ -395,7 +396,7 @@ def quality_html(result):
     unit = m.J_unit.replace("^2", "<sup>2</sup>")
     return (f"<p>J = {result.J:.5g} {unit} over {result.n_points} samples; "
             f"sigma_fit = {result.sigma_fit:.4g} A ({100 * result.sigma_rel:.2f} % of Imax); "
-            f"reduced chi-square {result.chi2:.3f}: noise floor {status}.</p>")
+            f"reduced chi-square {result.chi2:.3f}{_test_words(result)}: noise floor {status}.</p>")
 
 
 def summary_html(result):
@@ -417,7 +418,14 @@ def _gnss_quality_html(result, status):
             f"estimates (their expected error on this geometry: "
             f"{math.degrees(float(result.axis_noise_rad)):.2f} deg); "
             f"{100 * doc['misclassified_fraction']:.2f} % of satellite-epochs misclassified; "
-            f"estimator error level {status}.</p>")
+            f"reduced chi-square {result.chi2:.3f}{_test_words(result)}: estimator error level {status}.</p>")
+
+
+def _test_words(result):
+    """``", p = 0.42 at 394 dof"`` of the noise-floor test ("" when the result has none)."""
+    test = describe(getattr(result, "floor_p", math.nan), getattr(result, "floor_dof", 0),
+                    getattr(result, "floor_noise_dof", math.inf))
+    return f", {test}" if test else ""
 
 
 def result_header_html(result, started_utc=None):
@@ -449,10 +457,11 @@ def _quality_words(result):
         doc = result.to_json()
         return (f"axis residual {doc['axis_residual_rms_deg']:.2f} deg RMS (expected "
                 f"{math.degrees(float(result.axis_noise_rad)):.2f} deg): "
-                f"{'at' if result.floor_reached else 'above'} the estimators' error level; "
+                f"{'at' if result.floor_reached else 'above'} the estimators' error level "
+                f"(reduced chi-square {result.chi2:.3f}{_test_words(result)}); "
                 f"J = {result.J:.5g} ({html.escape(doc['J_unit'])})")
     unit = m.J_unit.replace("^2", "<sup>2</sup>")
-    return (f"{verdict} (reduced chi-square {result.chi2:.3f}); J = {result.J:.5g} {unit} "
+    return (f"{verdict} (reduced chi-square {result.chi2:.3f}{_test_words(result)}); J = {result.J:.5g} {unit} "
             f"over {result.n_points} samples")
 
 

@@ -18,9 +18,9 @@ import numpy as np
 from workbench import __version__
 from workbench.core.frames import euler_from_quaternion
 from workbench.core.orbit import utc_iso
+from workbench.fit.noise_floor import ACCEPT_P, at_floor, chi2_p_value
 from workbench.fit.progress import Progress
 from workbench.fit.results import jsonable, parameters_document
-from workbench.fit.statistics import FLOOR_CHI2
 from workbench.io.birds import session_date_from_name
 from workbench.io.case import Parameter, case_to_dict
 from workbench.io.telemetry import BIRDS_QUANTUM_A
@@ -71,8 +71,13 @@ class TumblerResult:
         same over the largest fitted ``imax``.
     chi2, floor_reached
         ``(sigma_fit / q_sigma)^2`` with ``q_sigma`` the noise of the BIRDS
-        quantisation (:func:`quantisation_sigma`); the floor is reached below
-        :data:`workbench.fit.statistics.FLOOR_CHI2`.
+        quantisation (:func:`quantisation_sigma`); the floor is reached when
+        ``floor_p`` is at least :data:`workbench.fit.noise_floor.ACCEPT_P`.
+    floor_p, floor_dof, floor_noise_dof
+        The p-value of ``n_points chi2`` under ``chi2(floor_dof)``,
+        ``floor_dof = n_points - n_free`` (the joint fit's free parameters,
+        the linear ones included); the quantisation noise is known
+        (``floor_noise_dof = inf``).
     generations, evaluations : int
         DE generations summed over every continuation stage and restart; the
         model's candidate evaluations over the search and the polish.
@@ -160,10 +165,22 @@ class TumblerResult:
         return (self.fit.rms_a / quantisation_sigma(BIRDS_QUANTUM_A)) ** 2
 
     @property
+    def floor_dof(self):
+        return max(int(self.n_points) - len(self.fit.names), 1)
+
+    floor_noise_dof = math.inf
+
+    @property
+    def floor_p(self):
+        """p-value of the quantisation chi-square ``sum r^2 / q_sigma^2 = n_points chi2``
+        (:func:`workbench.fit.noise_floor.chi2_p_value`)."""
+        return chi2_p_value(self.n_points * self.chi2, self.floor_dof)
+
+    @property
     def floor_reached(self):
-        """True when the residuals are at the quantisation noise (``chi2`` below
-        :data:`workbench.fit.statistics.FLOOR_CHI2`, as for method S)."""
-        return bool(self.chi2 < FLOOR_CHI2)
+        """True when the residuals are at the quantisation noise (``floor_p`` at least
+        :data:`workbench.fit.noise_floor.ACCEPT_P`, as for method S)."""
+        return at_floor(self.floor_p)
 
     @property
     def generations(self):
@@ -200,6 +217,7 @@ class TumblerResult:
             "message": self.message, "cancelled": self.cancelled,
             "rms_mA": 1e3 * self.fit.rms_a, "rms_inliers_mA": 1e3 * self.fit.rms_inliers_a,
             "chi2_quantisation": self.chi2,
+            "noise_floor_p": self.floor_p, "noise_floor_dof": self.floor_dof, "noise_floor_level": ACCEPT_P,
             "arc": {"t0_s": self.fit.t0_s, "duration_s": float(self.fit.t[-1])},
             "panels": panels,
             "nuisance": {n: (self.fit.values[n] if n != "isat" or self.settings.power == "ceiling" else None)
