@@ -33,6 +33,7 @@ from workbench.app import ReconApp
 from workbench.app.help_tab import HelpTab, glossary_html
 from workbench.app.result_tab import ResultTab
 from workbench.core.parameters import PARAMETERS, TUMBLER_PARAMETERS
+from workbench.fit.noise_floor import ACCEPT_P
 from workbench.io.case import load_case
 from workbench.methods import method_of_result, reconstruct
 from workbench.viz.figures import (
@@ -414,8 +415,8 @@ def test_the_help_glossary_names_every_parameter_with_unit_meaning_box_and_limit
             assert m.group(3) == f"{s.bounds[0]:g} .. {s.bounds[1]:g}"
     assert "<td><b>lambda</b></td><td>-</td>" in shared and "0 .. ∞" in shared     # lambda: positive
     text = " ".join(str(o.object) for o in HelpTab().__panel__().select(pn.pane.Markdown))
-    for word in ("noise floor", "1.5", "stopped by the user", "did not reach the noise floor", "finished",
-                 "Download", "3-D view", "Campaign"):
+    for word in ("noise floor", "p-value", f"p >= {ACCEPT_P:g}", "stopped by the user",
+                 "did not reach the noise floor", "finished", "Download", "3-D view", "Campaign"):
         assert word in text, word
 
 
