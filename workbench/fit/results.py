@@ -116,6 +116,9 @@ class FitResult:
         One line: the verdict and any ambiguity to know about.
     problem : object
         The problem fitted.
+    ambiguities : dict or None
+        The solutions the data cannot tell apart from this one
+        (:func:`workbench.fit.ambiguity.ambiguity_report`); None when not evaluated.
     """
 
     case: object
@@ -143,6 +146,7 @@ class FitResult:
     floor_p: float = math.nan
     floor_dof: int = 0
     floor_noise_dof: float = math.inf
+    ambiguities: dict | None = None
 
     @property
     def q0(self):
@@ -178,6 +182,7 @@ class FitResult:
                         "angle_from_best_deg": math.degrees(float(quaternion_distance(self.q[0], m.q0))),
                         "values": {n: float(v) for n, v in zip(self.names, m.x, strict=True)}}
                        for m in self.minima[1:]],
+            "ambiguities": self.ambiguities,
             "attitude_history": self._history_document(),
             "workbench_version": __version__,
             "seed": self.case.de.seed,

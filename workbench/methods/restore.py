@@ -23,6 +23,7 @@ import numpy as np
 from workbench.core.errors import InputError
 from workbench.core.sensors import antenna_axis_orbital
 from workbench.fit.attitude import initial_quaternion
+from workbench.fit.outliers import Outliers
 from workbench.fit.search import Minimum
 from workbench.methods.gnss import GnssResult, build_gnss_problem
 from workbench.methods.registry import method_of
@@ -156,6 +157,14 @@ def _minima(d, pmap, x, J, chi2):
     return out
 
 
+def _ambiguities(d):
+    """The saved ambiguity report as saved (a dict), or None (older results have none)."""
+    a = d.doc.get("ambiguities")
+    if a is not None and not isinstance(a, dict):
+        d.fail("ambiguities", "expected a table")
+    return a
+
+
 def _common(d, problem):
     """The fields of :class:`~workbench.fit.results.FitResult` from the document,
     the motion from the model at the saved estimate."""
@@ -171,11 +180,31 @@ def _common(d, problem):
         generations=d.integer("generations"), evaluations=d.integer("evaluations"),
         wall_s=d.number("wall_s"), history=_history(d), minima=_minima(d, pmap, x, J, chi2),
         t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=d.flag("cancelled"), message=d.text("message"),
-        problem=problem, floor_p=p, floor_dof=dof, floor_noise_dof=nu)
+        problem=problem, floor_p=p, floor_dof=dof, floor_noise_dof=nu, ambiguities=_ambiguities(d))
+
+
+def _outliers(d, problem):
+    """The saved outlier test (None in older results), its residuals left out of ``problem`` again."""
+    saved = d.doc.get("outlier_test")
+    if saved is None:
+        return None
+    od = _Doc(saved, d.source, f"{d.where}.outlier_test")
+    mask = np.zeros(problem.y_raw.shape, dtype=bool)
+    columns = list(problem.case.panel_columns)
+    for i, row in enumerate(od.listing("excluded")):
+        rd = _Doc(row, d.source, f"{d.where}.outlier_test.excluded[{i}]")
+        k = np.flatnonzero(np.abs(problem.samples.t - rd.number("t_s")) < 1e-6)
+        if len(k) != 1 or rd.get("column") not in columns:
+            rd.fail("t_s", "no such sample and panel in the run's telemetry")
+        mask[k[0], columns.index(rd.get("column"))] = True
+    problem.outliers = mask
+    return Outliers(mask=mask, candidates=od.integer("beyond_threshold"), threshold=od.number("threshold_sigma"),
+                    tested=od.integer("tested"), cap=od.integer("max_excluded"))
 
 
 def _restore_solar(case, telemetry, d):
     problem = build_solar_problem(case, telemetry)
+    outliers = _outliers(d, problem)
     x, common = _common(d, problem)
     noise = [d.number("noise_sigma_a", v) for v in d.listing("noise_sigma_a")]
     if len(noise) != len(case.panel_columns):
@@ -184,7 +213,8 @@ def _restore_solar(case, telemetry, d):
         **common, J_smoothed=d.number("J_smoothed"), n_smoothed=d.integer("n_smoothed"),
         sigma_rel=d.number("sigma_rel"), noise_sigma=np.array(noise, dtype=float),
         model_error_sigma=_model_error(d, len(noise)),
-        model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0])
+        model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0],
+        outliers=outliers)
 
 
 def _model_error(d, k):
@@ -252,8 +282,10 @@ def _restore_tumbler(case, telemetry, d):
                                   generations=sd.integer("generations"), J=sd.number("J"), rms_a=sd.number("rms_a")))
     fit = arc_fit_at(problem, v, sigma, None, stages, d.number("wall_s"))
     fit.evaluations = d.integer("evaluations")
-    return tumbler_result(case, session, problem, fit, wall_s=d.number("wall_s"), cancelled=d.flag("cancelled"),
-                          message=d.text("message"), history=_history(d))
+    res = tumbler_result(case, session, problem, fit, wall_s=d.number("wall_s"), cancelled=d.flag("cancelled"),
+                         message=d.text("message"), history=_history(d))
+    res.ambiguities = _ambiguities(d)
+    return res
 
 
 #: Method name -> ``restore(case, telemetry, doc)``; a method not listed keeps its saved numbers only.
