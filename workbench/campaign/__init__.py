@@ -16,7 +16,8 @@ The modules, from the core out:
   and G (:func:`run_solar`, :func:`run_gnss`: simulate, reconstruct per
   model variant, the errors, one table row per variant);
 * :mod:`~workbench.campaign.store`: the Parquet file of rows and settings,
-  rewritten atomically;
+  the finished runs appended as part files (:class:`CampaignWriter`) and
+  compacted into it at the end; :func:`read_results` reads both;
 * :mod:`~workbench.campaign.engine`: :func:`run_campaign` on
   dask.distributed (a ``LocalCluster`` with one single-threaded worker
   process per core by default, or an existing cluster by its scheduler
@@ -49,7 +50,7 @@ from workbench.campaign.solar_study import (
     run_solar,
     solar_errors,
 )
-from workbench.campaign.store import META_KEY, campaign_meta, read_results, write_results
+from workbench.campaign.store import META_KEY, CampaignWriter, campaign_meta, read_results, write_results
 from workbench.campaign.studies import (
     ANGLE_ERRORS,
     ERROR_COLUMNS,
@@ -67,8 +68,8 @@ from workbench.campaign.studies import (
 __all__ = [
     "ANGLE_ERRORS", "AXIS_ERROR_3SIGMA_DEG", "ERROR_COLUMNS", "EXACT_FLOOR_A", "GNSS_PUBLISHED", "GNSS_VARIANTS",
     "META_KEY", "NOMINAL_NOISE_A", "PUBLISHED_ESTIMATE", "RATE_ERRORS", "SOLAR_VARIANTS", "STUDIES",
-    "CampaignProgress", "Study", "Variant", "axis_noise_rms", "campaign_meta", "check_variants", "comparison",
-    "dask_client", "draw_initial_state", "format_comparison", "gnss_errors", "perturb_axes", "read_results",
-    "register_study", "row_head", "run_campaign", "run_gnss", "run_one", "run_solar", "solar_errors",
+    "CampaignProgress", "CampaignWriter", "Study", "Variant", "axis_noise_rms", "campaign_meta", "check_variants",
+    "comparison", "dask_client", "draw_initial_state", "format_comparison", "gnss_errors", "perturb_axes",
+    "read_results", "register_study", "row_head", "run_campaign", "run_gnss", "run_one", "run_solar", "solar_errors",
     "study_case", "study_for", "summarise", "write_results",
 ]

@@ -1,9 +1,10 @@
 """The campaign engine: runs on dask.distributed, rows written as they finish, resume.
 
 A ``LocalCluster`` with one single-threaded worker process per core by
-default, or an existing cluster by its scheduler address; the rows are
-rewritten atomically to a Parquet file as runs finish
-(:mod:`workbench.campaign.store`), a rerun resumes, a tqdm bar shows the
+default, or an existing cluster by its scheduler address; the rows of the
+runs finished are appended as they finish, a batch at a time, one Parquet
+part file per batch, and compacted into the one Parquet file at the end
+(:mod:`workbench.campaign.store`); a rerun resumes, a tqdm bar shows the
 progress. Each run (:func:`run_one`) is shipped to a worker with
 cloudpickle, by its module path: the workers import ``workbench``.
 """
@@ -11,18 +12,19 @@ cloudpickle, by its module path: the workers import ``workbench``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from workbench.campaign.draws import draw_initial_state
-from workbench.campaign.store import campaign_meta, read_results, write_results
+from workbench.campaign.store import CampaignWriter, campaign_meta, parts_folder, read_results, write_results
 from workbench.campaign.studies import check_variants, study_case, study_for
 from workbench.core.errors import InputError
 
@@ -54,10 +56,18 @@ class CampaignProgress:
     done: int           # runs finished (including those found in the file)
     total: int
     new_rows: list      # rows of the run just finished
-    rows: object        # pandas.DataFrame of every row so far
     elapsed_s: float
     dashboard: str | None
     failed: int = 0
+    # the engine's list of every row and how many of them are this progress's
+    all_rows: list = field(default_factory=list, repr=False)
+    n_rows: int = 0
+
+    @functools.cached_property
+    def rows(self):
+        """pandas.DataFrame of every row so far (made when first asked for: the engine itself needs none)."""
+        import pandas as pd
+        return pd.DataFrame(self.all_rows[:self.n_rows])
 
 
 @contextlib.contextmanager
@@ -79,9 +89,16 @@ def _workers_ignore_sigint():
         signal.signal(signal.SIGINT, prev if prev is not None else signal.SIG_DFL)
 
 
+#: A batch of finished runs is written once its first run waited this long (s) ...
+FLUSH_S = 1.0
+#: ... or once it holds this many runs.
+FLUSH_RUNS = 1000
+
+
 def run_campaign(case, runs, out, *, variants=None, seed=None, noise_sigma=0.0, scheduler=None,
                  n_workers=None, retries=2, progress=True, on_progress=None, cancel=None,
-                 dashboard_address="127.0.0.1:8787", client=None, connect_timeout="20s"):
+                 dashboard_address="127.0.0.1:8787", client=None, connect_timeout="20s",
+                 flush_s=FLUSH_S, flush_runs=FLUSH_RUNS):
     """Run (or resume) a Monte Carlo campaign on dask.distributed.
 
     Parameters
@@ -91,7 +108,11 @@ def run_campaign(case, runs, out, *, variants=None, seed=None, noise_sigma=0.0, 
         Runs 0 .. runs-1; those already in ``out`` (every requested variant
         present) are skipped, so a rerun resumes and a larger ``runs`` extends.
     out : str or Path
-        Parquet file, rewritten atomically after every finished run.
+        Parquet file. While the campaign runs, the finished runs are appended
+        to the folder beside it named like it plus ``.parts``
+        (``mc.parquet.parts``), one part file per batch, each written
+        atomically; at the end, and on a stop by ``cancel``, the parts are
+        compacted into ``out``. :func:`read_results` reads either.
     variants : sequence of str, optional
         Model variants (default: the study's, for method S ``albedo`` and
         ``no-albedo``).
@@ -120,6 +141,11 @@ def run_campaign(case, runs, out, *, variants=None, seed=None, noise_sigma=0.0, 
         Use this client (and leave it open).
     connect_timeout : str
         How long to try reaching ``scheduler``.
+    flush_s, flush_runs : float, int
+        A batch of finished runs is written as a part once its first run has
+        waited ``flush_s`` seconds or it holds ``flush_runs`` runs (so a
+        killed campaign loses the runs in flight and at most ``flush_s`` s of
+        finished ones); 0 writes every run at once.
 
     Returns
     -------
@@ -131,9 +157,13 @@ def run_campaign(case, runs, out, *, variants=None, seed=None, noise_sigma=0.0, 
     plan = _plan(case, runs, out, variants, seed, noise_sigma)
     if not plan.out.exists():
         write_results(plan.rows, plan.out, plan.meta)
+    writer = CampaignWriter(plan.out, plan.meta,
+                            pairs=((r["run"], r["variant"]) for r in plan.rows))
     cancel = cancel or threading.Event()
     t0 = time.perf_counter()
     if not plan.todo:
+        if parts_folder(plan.out).exists():
+            writer.compact()        # every run finished, the campaign killed before its compaction
         return pd.DataFrame(plan.rows) if plan.rows else pd.DataFrame()
     with dask_client(client, scheduler=scheduler, n_workers=n_workers, dashboard_address=dashboard_address,
                      connect_timeout=connect_timeout) as client:
@@ -146,7 +176,8 @@ def run_campaign(case, runs, out, *, variants=None, seed=None, noise_sigma=0.0, 
                            smoothing=0.1)
                 if dash:
                     bar.set_postfix_str(f"dashboard {dash}")
-            failed = _collect(client, plan, retries, cancel, bar, on_progress, dash, t0)
+            failed = _collect(client, plan, writer, retries, cancel, bar, on_progress, dash, t0,
+                              flush_s, flush_runs)
         finally:
             if bar is not None:
                 bar.close()
@@ -186,7 +217,7 @@ def _plan(case, runs, out, variants, seed, noise_sigma):
                          "--noise")
     meta = campaign_meta(case, seed, noise_sigma, variants)
     rows = []
-    if out.exists():
+    if out.exists() or parts_folder(out).exists():
         old, old_meta = read_results(out)
         for k in ("method", "seed", "noise_sigma_a", "case_name", "duration_s"):
             if old_meta.get(k) != meta[k]:
@@ -246,12 +277,55 @@ def dask_client(client=None, *, scheduler=None, n_workers=None, dashboard_addres
             own_cluster.close()
 
 
-def _collect(client, plan, retries, cancel, bar, on_progress, dash, t0):
-    """Submit the runs left and write the rows as each finishes; the number of runs that failed.
+class _Batches:
+    """The rows of the runs finished since the last part, written by count or by age (thread-safe).
 
+    The loop over finished runs adds to it; a watcher thread writes a batch
+    whose first run has waited ``flush_s`` while no further run came in.
+    """
+
+    def __init__(self, writer, flush_s, flush_runs):
+        self.writer = writer
+        self.flush_s = flush_s
+        self.flush_runs = max(int(flush_runs), 1)
+        self._lock = threading.Lock()
+        self._rows = []
+        self._runs = 0
+        self._since = None      # when the batch's first run came in
+
+    def add(self, rows):
+        with self._lock:
+            if self._since is None:
+                self._since = time.monotonic()
+            self._rows.extend(rows)
+            self._runs += 1
+            if self._runs >= self.flush_runs or time.monotonic() - self._since >= self.flush_s:
+                self._flush()
+
+    def flush_if_old(self):
+        with self._lock:
+            if self._since is not None and time.monotonic() - self._since >= self.flush_s:
+                self._flush()
+
+    def flush(self):
+        with self._lock:
+            self._flush()
+
+    def _flush(self):
+        if self._rows:
+            self.writer.append(self._rows)
+        self._rows, self._runs, self._since = [], 0, None
+
+
+def _collect(client, plan, writer, retries, cancel, bar, on_progress, dash, t0, flush_s, flush_runs):
+    """Submit the runs left and write the rows as they finish; the number of runs that failed.
+
+    The rows go to the campaign's parts a batch at a time (:class:`_Batches`);
+    the parts are compacted into the file when every run is done or ``cancel``
+    stops the campaign; on any other way out (an error, a second Ctrl-C) the
+    batch is written and the parts are left for the next run to continue.
     ``cancel`` set: the runs in flight are dropped, the finished rows are kept.
     """
-    import pandas as pd
     from distributed import as_completed  # heavy: only a running campaign needs it
 
     study = study_for(plan.case)
@@ -260,18 +334,21 @@ def _collect(client, plan, retries, cancel, bar, on_progress, dash, t0):
                              key=f"mc-{seed}-{k}-{'+'.join(v)}-{time.time_ns()}",
                              pure=False, retries=retries) for k, v in plan.todo]
     finished = threading.Event()
+    batches = _Batches(writer, flush_s, flush_runs)
     failed = 0
     try:
         ac = as_completed(futures, with_results=False)
 
-        def watch_cancel():
+        def watch():
             # Stop must not wait for the run in flight: cancelling the futures
-            # wakes the loop below
-            while not finished.wait(0.25):
+            # wakes the loop below; a batch must not wait for the next run
+            # to be written
+            while not finished.wait(min(0.25, max(flush_s, 0.01))):
                 if cancel.is_set():
                     client.cancel(futures)
                     return
-        threading.Thread(target=watch_cancel, name="campaign-cancel", daemon=True).start()
+                batches.flush_if_old()
+        threading.Thread(target=watch, name="campaign-watch", daemon=True).start()
         for fut in ac:
             if cancel.is_set() or fut.status == "cancelled":
                 break
@@ -284,16 +361,18 @@ def _collect(client, plan, retries, cancel, bar, on_progress, dash, t0):
                 sys.stderr.write(f"\ncampaign: {fut.key} failed: {type(e).__name__}: {e}\n")
                 continue
             plan.rows.extend(new)
-            write_results(plan.rows, plan.out, plan.meta)
+            batches.add(new)
             plan.done += 1
             if bar is not None:
                 bar.update(1)
             if on_progress is not None:
                 on_progress(CampaignProgress(done=plan.done, total=plan.total, new_rows=new,
-                                             rows=pd.DataFrame(plan.rows), elapsed_s=time.perf_counter() - t0,
-                                             dashboard=dash, failed=failed))
+                                             elapsed_s=time.perf_counter() - t0, dashboard=dash,
+                                             failed=failed, all_rows=plan.rows, n_rows=len(plan.rows)))
         if cancel.is_set():
             client.cancel(futures)
     finally:
         finished.set()
+        batches.flush()
+    writer.compact()
     return failed
