@@ -347,7 +347,10 @@ def _collect(client, plan, writer, retries, cancel, bar, on_progress, dash, t0, 
                 if cancel.is_set():
                     client.cancel(futures)
                     return
-                batches.flush_if_old()
+                # a write that fails keeps its batch: the loop's next write (or its last)
+                # raises the error; this thread goes on watching for Stop
+                with contextlib.suppress(Exception):
+                    batches.flush_if_old()
         threading.Thread(target=watch, name="campaign-watch", daemon=True).start()
         for fut in ac:
             if cancel.is_set() or fut.status == "cancelled":
