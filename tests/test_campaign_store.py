@@ -213,3 +213,26 @@ def test_a_campaign_killed_between_parts_resumes_without_loss_or_duplicate(quick
     want = [draw_initial_state(case.de.seed, k)["wx"] for k in range(8)]
     assert final[final.variant == "a"].psi_err_deg.tolist() == want
     pd.testing.assert_frame_equal(final[final.run.isin(before.run)].reset_index(drop=True), before)
+
+
+def test_a_read_overtaken_by_a_compaction_reads_again_and_loses_nothing(tmp_path, monkeypatch):
+    # the compaction runs after the reader read the file, before it reads the
+    # parts it listed: those are gone, so it must read again (the new file)
+    out = tmp_path / "c.parquet"
+    write_results([], out, META)
+    w = CampaignWriter(out, META)
+    w.append(_rows([0]))
+    w.append(_rows([1]))
+    real = store_mod._read_parquet
+    compacted = []
+
+    def compaction_first(path):
+        if parts_folder(out) in Path(path).parents and not compacted:
+            compacted.append(1)
+            w.compact()                 # (its own reads come through here too: compacted is set)
+        return real(path)
+    monkeypatch.setattr(store_mod, "_read_parquet", compaction_first)
+    df, _ = read_results(out)
+    assert compacted and not parts_folder(out).exists()
+    # every row once: read again from the new file, not cut short by the parts gone
+    assert sorted(zip(df.run, df.variant, strict=True)) == [(k, v) for k in (0, 1) for v in ("albedo", "no-albedo")]
