@@ -37,8 +37,8 @@ from workbench import campaign
 from workbench.core.errors import InputError
 from workbench.core.forward import attitude_at
 from workbench.core.frames import attitude_matrix, euler_from_quaternion, wrap_angle
-from workbench.fit.noise_floor import describe
 from workbench.fit.ambiguity import HEADLINE, ambiguity_line
+from workbench.fit.noise_floor import describe
 from workbench.io.atomic import write_text_atomic
 from workbench.io.case import PARAMETERS, TUMBLER_PARAMETERS
 from workbench.methods.registry import GNSS, TUMBLER, method_of_result

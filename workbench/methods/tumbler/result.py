@@ -18,8 +18,8 @@ import numpy as np
 from workbench import __version__
 from workbench.core.frames import attitude_matrix, euler_from_quaternion
 from workbench.core.orbit import utc_iso
-from workbench.fit.noise_floor import ACCEPT_P, at_floor, chi2_p_value
 from workbench.fit.ambiguity import Candidate, ambiguity_report
+from workbench.fit.noise_floor import ACCEPT_P, at_floor, chi2_p_value
 from workbench.fit.progress import Progress
 from workbench.fit.results import jsonable, parameters_document
 from workbench.io.birds import session_date_from_name
