@@ -30,16 +30,22 @@ from workbench.core.frames import attitude_matrix, euler_from_quaternion, quater
 from workbench.core.sensors import panel_currents_batch
 from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import initial_quaternion, rotations_about
+from workbench.fit.noise_floor import ACCEPT_P, channel_floor_test, unabsorbed_model_error, von_neumann_dof
 from workbench.fit.outliers import Outliers, find_outliers
-from workbench.fit.polish import polish
+from workbench.fit.polish import polish, steps
 from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
-from workbench.fit.statistics import FLOOR_CHI2
+from workbench.fit.statistics import central_jacobian
 from workbench.io.case import Parameter
 from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
 
 #: Angles tried about the Sun line at t0 (``docs/design.md``, section 8).
 SUN_LINE_STEP_DEG = ROTATION_STEP_DEG
+
+#: The albedo the model error of a fit without albedo is computed with when the
+#: case names none (no [truth] A, A not fixed): the Earth's global mean,
+#: a0 = 0.303 of North, Cahalan and Coakley 1981 (``docs/design.md``, section 5).
+REFERENCE_ALBEDO = 0.3
 
 #: The best fit's Sun-line partners of the ambiguity report: turned by
 #: multiples of this angle (deg) about the Sun line at t0.
@@ -76,6 +82,13 @@ class Problem:
         Raw currents at the sample times, NaN where missing.
     noise_sigma : ndarray (k,)
         Noise of each channel estimated from the data, A.
+    noise_dof : ndarray (k,)
+        Degrees of freedom of ``noise_sigma`` (``inf``: given by the case;
+        NaN: estimated from the fit's residuals).
+    omitted_albedo : float or None
+        For a fit without albedo (a deliberately simplified model), the
+        albedo A of the current it leaves out, whose unabsorbed part enters
+        the noise-floor test as a model error (:meth:`model_error_sigma`).
     telemetry : object
         The telemetry as read (for display).
     resampled : object
@@ -98,6 +111,8 @@ class Problem:
     y_raw: np.ndarray
     noise_sigma: np.ndarray
     noise_source: str = "case"
+    noise_dof: np.ndarray | None = None
+    omitted_albedo: float | None = None
     fit_on: str = "smoothed"
     telemetry: object = None
     resampled: object = None
@@ -167,18 +182,54 @@ class Problem:
         self.evaluations += len(X)
         return model_currents(self.arc, self.case, self.pmap.full(X))
 
-    def raw_currents(self, X):
-        """Model currents (S, m, k) at the raw sample times."""
-        P = self.pmap.full(np.atleast_2d(X))
+    def _sample_attitudes(self, P):
+        """Quaternions (S, m, 4) at the raw sample times of the full parameters ``P``."""
         self.evaluations += len(P["wx"])
         q, w = attitude_histories(self.arc, self.case, P)
         if self._on_grid is not None:
-            qs = q[:, self._on_grid]
-        else:
-            qs = attitude_at(self.arc, q, w, self.samples.t)
+            return q[:, self._on_grid]
+        return attitude_at(self.arc, q, w, self.samples.t)
+
+    def raw_currents(self, X):
+        """Model currents (S, m, k) at the raw sample times."""
+        P = self.pmap.full(np.atleast_2d(X))
+        qs = self._sample_attitudes(P)
         s = self.samples
         return panel_currents_batch(qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a,
                                     P["A"], s.albedo_model, s.albedo_terms)
+
+    def omitted_currents(self, x):
+        """The Lambertian albedo current (m, k) at ``x`` that a fit without albedo leaves
+        out, with A = :attr:`omitted_albedo` (``docs/design.md``, section 9)."""
+        if getattr(self, "_lambert_samples", None) is None:
+            self._lambert_samples = prepare_arc(self.case, epoch=self.samples.epoch, t=self.samples.t,
+                                                albedo_model="lambert")
+        s = self._lambert_samples
+        qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(x)))
+        args = (qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a)
+        lit = panel_currents_batch(*args, np.array([self.omitted_albedo]), s.albedo_model, s.albedo_terms)
+        dark = panel_currents_batch(*args, np.zeros(1), s.albedo_model, s.albedo_terms)
+        return (lit - dark)[0]
+
+    def model_error_sigma(self, x):
+        """Model-error sigma per channel (k,) of a fit without albedo at ``x``, A.
+
+        The albedo current left out (:meth:`omitted_currents`) minus what
+        the free parameters absorb of it, linearised at ``x``
+        (:func:`workbench.fit.noise_floor.unabsorbed_model_error`); per channel
+        ``b_k^2 = sum_i (M g)_ki^2 / (n_k (1 - n_free / n))``. None when the
+        model is not simplified.
+        """
+        if self.omitted_albedo is None:
+            return None
+        valid = self.use        # the rows of raw_residuals and so of the Jacobian
+        g = self.omitted_currents(x)
+        jac = central_jacobian(self.raw_residuals, np.asarray(x, dtype=float), steps(self.pmap))
+        mg = np.full(g.shape, np.nan)
+        mg[valid] = unabsorbed_model_error(jac, g[valid])
+        n_k = valid.sum(axis=0)
+        share = 1.0 - self.pmap.n_free / max(int(valid.sum()), 1)
+        return np.sqrt(np.nansum(mg ** 2, axis=0) / np.maximum(n_k * share, 1.0))
 
     def raw_residuals(self, X):
         """Residuals (S, m_used) model - measured at the raw samples used (:attr:`use`)."""
@@ -208,10 +259,28 @@ class Problem:
         no noise estimate take the successive-difference estimate of these
         residuals (:func:`residual_noise_sigma`).
         """
+        return self.floor_test(residuals, use=use).reduced
+
+    def effective_noise_dof(self, residuals):
+        """Degrees of freedom (k,) of :meth:`effective_noise`: the case's (``inf``),
+        the spline's residual dof, or von Neumann's for the residual estimate
+        (``residuals`` (m, k), NaN where not used)."""
+        nu = np.full(len(self.noise_sigma), math.inf) if self.noise_dof is None else \
+            np.asarray(self.noise_dof, dtype=float)
+        fill = ~np.isfinite(self.noise_sigma) | np.isnan(nu)
+        n_k = np.isfinite(residuals).sum(axis=0)
+        return np.where(fill, [von_neumann_dof(n) for n in n_k], nu)
+
+    def floor_test(self, residuals, x=None, use=None):
+        """The noise-floor test (:func:`workbench.fit.noise_floor.channel_floor_test`)
+        of raw residuals (m, k) where ``use`` (default :attr:`use`): the
+        channels' noise and its degrees of freedom, and, for a fit without
+        albedo at ``x``, the model error (:meth:`model_error_sigma`)."""
         use = self.use if use is None else use
-        sig = self.effective_noise(residuals, use)
-        dof = max(int(use.sum()) - self.pmap.n_free, 1)
-        return float(np.nansum(np.where(use, residuals / sig[None, :], 0.0) ** 2) / dof)
+        r = np.where(use, residuals, np.nan)
+        b = self.model_error_sigma(x) if x is not None else None
+        return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
+                                  self.effective_noise_dof(r), b)
 
     def find_outliers(self, residuals):
         """The outlier test (:func:`workbench.fit.outliers.find_outliers`) on raw
@@ -252,6 +321,7 @@ def build_problem(case, telemetry=None, albedo_model=None):
         raise InputError("BIRDS telemetry has relative times only and no orbit: use "
                          "[case].frame = \"inertial-sun\" (the free-tumbler model)", case.source,
                          "key [case].frame")
+    original = case
     case = fix_dead_parameters(case, albedo_model or case.albedo)
     _check_inertia_box(case)
     if telemetry is None:
@@ -302,13 +372,16 @@ def build_problem(case, telemetry=None, albedo_model=None):
     if n_off_edge <= pmap.n_free:
         raise InputError(f"{n_off_edge} samples off the shadow edge cannot determine {pmap.n_free} "
                          "free parameters", telemetry.source)
+    k = y_raw.shape[1]
     if case.noise_sigma_a is not None:
         noise, noise_source = np.asarray(case.noise_sigma_a, dtype=float), "case"
+        noise_dof = np.full(k, math.inf)
     else:
         # the spline's estimate where the samples resolve the signal; elsewhere
         # (coarse sampling of a fast tumbler) it is only an upper bound, and the
         # fit's own residuals give the floor (see residual_noise_sigma)
         noise = np.where(rs.resolved, np.asarray(rs.noise_sigma, dtype=float), np.nan)
+        noise_dof = np.where(rs.resolved, np.asarray(rs.noise_dof, dtype=float), np.nan)
         noise_source = "smoothing spline" if np.all(rs.resolved) else "smoothing spline + residuals"
     # What DE fits: "auto" is the smoothed grid for the published strategy
     # (``docs/design.md``, section 5) and the raw samples for the robust one.
@@ -321,8 +394,18 @@ def build_problem(case, telemetry=None, albedo_model=None):
     if fit_on == "auto":
         fit_on = "smoothed" if case.de.strategy == "published" else "raw"
     return Problem(case=case, pmap=pmap, arc=arc, y=y, w=w, samples=samples, y_raw=y_raw,
-                   noise_sigma=noise, noise_source=noise_source, fit_on=fit_on,
-                   telemetry=telemetry, resampled=rs, edge=edge)
+                   noise_sigma=noise, noise_source=noise_source, noise_dof=noise_dof,
+                   omitted_albedo=omitted_albedo(original) if (albedo_model or case.albedo) == "none" else None,
+                   fit_on=fit_on, telemetry=telemetry, resampled=rs, edge=edge)
+
+
+def omitted_albedo(case):
+    """The albedo A of the current a fit without albedo leaves out: the case's
+    ``[truth]`` A, else its fixed A, else :data:`REFERENCE_ALBEDO`."""
+    if case.truth and "A" in case.truth:
+        return float(case.truth["A"])
+    a = case.parameters["A"]
+    return float(a.value) if a.fixed and a.value and a.value > 0 else REFERENCE_ALBEDO
 
 
 def current_limits(case):
@@ -421,6 +504,9 @@ class SolarResult(FitResult):
         Model currents on the model grid ``t``, A.
     model_raw : ndarray (m, k)
         Model currents at the raw sample times, A.
+    model_error_sigma : ndarray (k,) or None
+        For a fit without albedo, the model-error sigma of each panel the
+        noise-floor test added to its noise (:meth:`Problem.model_error_sigma`), A.
     outliers : workbench.fit.outliers.Outliers, optional
         The outlier test at the estimate (its ``mask`` the residuals left out).
     """
@@ -431,6 +517,7 @@ class SolarResult(FitResult):
     noise_sigma: np.ndarray
     model_grid: np.ndarray
     model_raw: np.ndarray
+    model_error_sigma: np.ndarray | None = None
     outliers: Outliers | None = None
 
     def robust_document(self):
@@ -466,8 +553,10 @@ class SolarResult(FitResult):
             "de_objective": self.problem.fit_on if self.problem else None})
         doc = insert_after(doc, "noise_floor_reached", {
             "noise_sigma_a": [float(s) for s in self.noise_sigma],
-            "noise_source": self.problem.noise_source if self.problem else None})
-        doc = insert_after(doc, "noise_source", self.robust_document())
+            "noise_source": self.problem.noise_source if self.problem else None,
+            "model_error_sigma_a": None if self.model_error_sigma is None else
+            [float(s) for s in self.model_error_sigma]})
+        doc = insert_after(doc, "model_error_sigma_a", self.robust_document())
         return jsonable(doc)
 
 
@@ -500,9 +589,11 @@ def solar_minimum(problem, x, source):
     J_raw = float(np.sum(np.where(problem.use, r, 0.0) ** 2))
     # the objective is J_raw itself when DE fits the raw samples
     J = J_raw if problem.fit_on == "raw" else float(problem.objective(x[None, :])[0])
-    # the noise-floor statistic without the residuals the outlier test leaves out here
+    # the noise-floor test without the residuals the outlier test leaves out here
     use = problem.tested & ~problem.find_outliers(r).mask
-    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=problem.chi2(r, use), q0=q0, source=source)
+    test = problem.floor_test(r, x, use=use)
+    return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=test.reduced, q0=q0, source=source,
+                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
 
 
 #: Rounds of the outlier test and re-polish at the end of a fit (the set left
@@ -644,15 +735,18 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     n_raw = len(res)
     J_raw = float(res @ res)
     sigma_fit = math.sqrt(J_raw / max(n_raw - pmap.n_free, 1))
-    floor = final.chi2 < FLOOR_CHI2
+    floor = final.at_floor
     model_raw = problem.raw_currents(x[None, :])[0]
     model_grid = problem.grid_currents(x[None, :])[0]
+    model_error = problem.model_error_sigma(x)
     ambiguities = None if cancel.is_set() else solar_ambiguities(problem, x, search.minima,
                                                                   model_raw - problem.y_raw)
+    test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
+    simplified = " with the model error of the albedo left out" if model_error is not None else ""
     message = search.message or (
-        "fit reached the noise floor" if floor else
-        f"fit did NOT reach the noise floor (reduced chi-square {final.chi2:.2f} >= "
-        f"{FLOOR_CHI2}); the solution may be a local minimum")
+        f"fit reached the noise floor ({test}{simplified})" if floor else
+        f"fit did NOT reach the noise floor ({test} < {ACCEPT_P:g}{simplified}); "
+        "the solution may be a local minimum")
     note = robust_note(problem, outliers)
     if note:
         message = f"{message}; {note}"
@@ -663,6 +757,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
         message=message, problem=problem, ambiguities=ambiguities,
+        floor_p=final.p, floor_dof=final.dof, floor_noise_dof=final.noise_dof, model_error_sigma=model_error,
         J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
         n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
         noise_sigma=problem.effective_noise(model_raw - problem.y_raw),
