@@ -671,3 +671,19 @@ def test_twin_recovery_errors_judge_a_fit_modulo_the_exact_twin():
     # an antenna off the principal axes has no twin: the plain errors
     e = twin_recovery_errors(est, truth, q0, axis_B=[0.0, 0.6, 0.8])
     assert not e["twin"] and e["attitude_deg"] == pytest.approx(180.0, abs=1e-6)
+
+
+def test_axis_floor_test_counts_axis_residuals_for_either_objective():
+    # truth: the test's chi-square sums |zeta - eta|^2 over the epochs with an
+    # axis estimate, two tangent components each (docs/design.md, section 6),
+    # whatever the objective DE fits; the visibility objective's n_dof counts
+    # satellite-epochs, which the axis test does not see
+    from workbench.methods.gnss import build_gnss_problem
+    case = load_case(DEMO)
+    tests = {}
+    for objective in ("axis", "visibility"):
+        pr = build_gnss_problem(case.replace(gnss_objective=objective))
+        tests[objective] = pr.axis_floor_test(pr.pmap.vector(case.truth))
+        assert tests[objective].dof == 2 * int(pr.valid.sum()) - pr.pmap.n_free
+    assert tests["visibility"].chi2_sum == pytest.approx(tests["axis"].chi2_sum)
+    assert tests["visibility"].p_value == pytest.approx(tests["axis"].p_value)

@@ -250,18 +250,20 @@ class GnssProblem:
         """The noise-floor test of method G at ``x``
         (:class:`workbench.fit.noise_floor.FloorTest`).
 
-        Each axis residual has 2 degrees of freedom (:attr:`n_dof`) and the
+        Each axis residual has 2 degrees of freedom and the
         bootstrap RMS :meth:`expected_axis_error` ``sigma_a``, so each of
         its tangent components has variance ``sigma_a^2 / 2``:
         ``chi2_sum = sum |zeta - eta|^2 / (sigma_a^2 / 2)`` at ``2 n - n_free``
         degrees of freedom, tested as with a known noise (the bootstrap's
-        draws make its own error small).
+        draws make its own error small). ``n`` counts the epochs with an axis
+        estimate whatever the objective: with ``objective = "visibility"``
+        :attr:`n_dof` counts satellite-epochs, which are not this test's data.
         """
         r = self.axis_residuals(self.zeta(np.atleast_2d(x)))[0]
         floor = self.expected_axis_error(x)
         self.sigma_axis = floor
         chi2_sum = float(r @ r) / (0.5 * max(floor, 1e-9) ** 2)
-        dof = max(self.n_dof - self.pmap.n_free, 1)
+        dof = max(2 * int(self.valid.sum()) - self.pmap.n_free, 1)
         return FloorTest(chi2_sum=chi2_sum, dof=dof, noise_dof=math.inf,
                          p_value=chi2_p_value(chi2_sum, dof))
 
@@ -497,8 +499,9 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     floor = final.at_floor
     message = search.message
     if not message:
-        rms = math.degrees(problem.sigma_axis) * math.sqrt(float(res @ res) / max(int(problem.valid.sum()), 1)
-                                                           / max(problem.sigma_axis, 1e-9) ** 2)
+        # the axis residuals, not ``res``: with objective "visibility" those are deviance residuals
+        r_axis = problem.axis_residuals(problem.zeta(x[None, :]))[0]
+        rms = math.degrees(math.sqrt(float(r_axis @ r_axis) / max(int(problem.valid.sum()), 1)))
         test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
         message = (f"axis residual {rms:.1f} deg RMS: at the estimator's error level ({test})" if floor else
                    f"fit did NOT reach the estimator's error level (axis residual {rms:.1f} deg RMS, "
