@@ -227,3 +227,22 @@ def test_a_saved_result_without_the_p_value_is_restored(tmp_path):
         m.pop("noise_floor_p")
     old = restore_result(case, None, doc)
     assert math.isnan(old.floor_p) and old.floor_dof == 0 and old.floor_reached == doc["noise_floor_reached"]
+
+
+@pytest.mark.slow
+def test_model_error_of_a_test_mask_is_that_of_the_problem_left_without_those_residuals():
+    # truth: the problem's own mask path (outliers set on the problem) for the
+    # same residuals; solar_minimum tests with its own outlier mask before the
+    # problem has one, and the model error must be taken over the same rows
+    from workbench.io.case import load_case
+    from workbench.methods.solar import build_problem
+    case = load_case(SAMPLE)
+    pr = build_problem(case.replace(albedo="none"))
+    x = pr.pmap.vector(case.truth)
+    use = pr.tested.copy()
+    use[np.flatnonzero(use[:, 0])[:5], 0] = False      # five residuals of panel 0 left out
+    b_mask = pr.model_error_sigma(x, use)
+    pr.outliers = pr.tested & ~use
+    np.testing.assert_allclose(pr.model_error_sigma(x), b_mask, rtol=1e-12)
+    pr.outliers = None
+    assert not np.allclose(pr.model_error_sigma(x), b_mask, rtol=1e-6)

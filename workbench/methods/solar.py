@@ -211,29 +211,32 @@ class Problem:
         dark = panel_currents_batch(*args, np.zeros(1), s.albedo_model, s.albedo_terms)
         return (lit - dark)[0]
 
-    def model_error_sigma(self, x):
+    def model_error_sigma(self, x, use=None):
         """Model-error sigma per channel (k,) of a fit without albedo at ``x``, A.
 
         The albedo current left out (:meth:`omitted_currents`) minus what
         the free parameters absorb of it, linearised at ``x``
         (:func:`workbench.fit.noise_floor.unabsorbed_model_error`); per channel
-        ``b_k^2 = sum_i (M g)_ki^2 / (n_k (1 - n_free / n))``. None when the
-        model is not simplified.
+        ``b_k^2 = sum_i (M g)_ki^2 / (n_k (1 - n_free / n))`` over the raw
+        residuals where ``use`` (default :attr:`use`), the rows of the test
+        it enters. None when the model is not simplified.
         """
         if self.omitted_albedo is None:
             return None
-        valid = self.use        # the rows of raw_residuals and so of the Jacobian
+        valid = self.use if use is None else np.asarray(use, dtype=bool)
         g = self.omitted_currents(x)
-        jac = central_jacobian(self.raw_residuals, np.asarray(x, dtype=float), steps(self.pmap))
+        jac = central_jacobian(lambda X: self.raw_residuals(X, valid), np.asarray(x, dtype=float),
+                               steps(self.pmap))
         mg = np.full(g.shape, np.nan)
         mg[valid] = unabsorbed_model_error(jac, g[valid])
         n_k = valid.sum(axis=0)
         share = 1.0 - self.pmap.n_free / max(int(valid.sum()), 1)
         return np.sqrt(np.nansum(mg ** 2, axis=0) / np.maximum(n_k * share, 1.0))
 
-    def raw_residuals(self, X):
-        """Residuals (S, m_used) model - measured at the raw samples used (:attr:`use`)."""
-        return (self.raw_currents(X) - np.nan_to_num(self.y_raw))[:, self.use]
+    def raw_residuals(self, X, use=None):
+        """Residuals (S, m_used) model - measured at the raw samples where ``use``
+        (default :attr:`use`)."""
+        return (self.raw_currents(X) - np.nan_to_num(self.y_raw))[:, self.use if use is None else use]
 
     def grid_residuals(self, X):
         """Residuals (S, n_valid) on the smoothed grid."""
@@ -278,7 +281,7 @@ class Problem:
         albedo at ``x``, the model error (:meth:`model_error_sigma`)."""
         use = self.use if use is None else use
         r = np.where(use, residuals, np.nan)
-        b = self.model_error_sigma(x) if x is not None else None
+        b = self.model_error_sigma(x, use) if x is not None else None
         return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
                                   self.effective_noise_dof(r), b)
 
