@@ -18,6 +18,7 @@ from workbench.fit.noise_floor import (
     ACCEPT_P,
     channel_floor_test,
     chi2_p_value,
+    combined_p_value,
     floor_p_value,
     pooled_noise_dof,
     unabsorbed_model_error,
@@ -206,7 +207,8 @@ def test_a_wrong_fit_without_albedo_is_flagged_and_the_polished_truth_is_not():
 
 @pytest.mark.slow
 def test_a_saved_result_without_the_p_value_is_restored(tmp_path):
-    # results written before the p-value have none of its keys: restored with NaN / 0 / inf
+    # results written before the p-value (and before the outlier test and the
+    # ambiguity report) have none of their keys: restored with NaN / 0 / inf / None
     from workbench.io.case import load_case
     from workbench.methods import reconstruct
     from workbench.methods.restore import restore_result
@@ -221,12 +223,13 @@ def test_a_saved_result_without_the_p_value_is_restored(tmp_path):
     r = restore_result(case, None, json.loads(json.dumps(doc)))
     assert r.floor_p == pytest.approx(doc["noise_floor_p"]) and r.floor_dof == doc["noise_floor_dof"]
     for key in ("noise_floor_p", "noise_floor_dof", "noise_floor_noise_dof", "noise_floor_level",
-                "model_error_sigma_a"):
+                "model_error_sigma_a", "shadow_edge", "outlier_test", "ambiguities"):
         doc.pop(key)
     for m in doc["minima"]:
         m.pop("noise_floor_p")
     old = restore_result(case, None, doc)
     assert math.isnan(old.floor_p) and old.floor_dof == 0 and old.floor_reached == doc["noise_floor_reached"]
+    assert old.outliers is None and old.ambiguities is None
 
 
 @pytest.mark.slow
@@ -246,3 +249,11 @@ def test_model_error_of_a_test_mask_is_that_of_the_problem_left_without_those_re
     np.testing.assert_allclose(pr.model_error_sigma(x), b_mask, rtol=1e-12)
     pr.outliers = None
     assert not np.allclose(pr.model_error_sigma(x), b_mask, rtol=1e-6)
+
+
+def test_stouffer_of_a_zero_and_a_one_p_value_is_a_number():
+    # p = 0 (a hopeless channel) with p = 1 (a chi-square of exactly 0) is not NaN
+    p = combined_p_value([0.0, 1.0], [100, 100])
+    assert math.isfinite(p) and 0.0 <= p <= 1.0
+    # and a hopeless channel beside a perfect one of far fewer dof still fails
+    assert combined_p_value([0.0, 1.0], [400, 4]) < ACCEPT_P

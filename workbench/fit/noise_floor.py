@@ -211,7 +211,9 @@ def combined_p_value(p_values, dof):
     w = np.sqrt(np.asarray(dof, dtype=float))
     if p.size == 1:
         return float(p[0])
-    z = stats.norm.isf(np.clip(p, 0.0, 1.0))
+    # a channel at exactly p = 0 and another at p = 1 (a chi-square of 0, as in
+    # noise-free simulations) would give inf - inf: clip to what doubles resolve
+    z = stats.norm.isf(np.clip(p, 1e-300, 1.0 - 1e-16))
     return float(stats.norm.sf(np.sum(w * z) / math.sqrt(float(np.sum(w ** 2)))))
 
 

@@ -31,6 +31,9 @@ from workbench.methods.solar import SolarResult
 from workbench.methods.solar import build_problem as build_solar_problem
 from workbench.methods.tumbler import StageReport, arc_fit_at, build_tumbler_problem, joint_names, tumbler_result
 
+#: ``_Doc.number``'s "read the key itself" (a list item may be None: JSON null).
+_READ = object()
+
 
 class _Doc:
     """Typed reads of a result JSON document; a bad entry is an :class:`InputError`
@@ -49,9 +52,10 @@ class _Doc:
             self.fail(key, "missing")
         return self.doc[key]
 
-    def number(self, key, value=None):
-        """A float (JSON null: NaN, the writer's non-finite value)."""
-        v = self.get(key) if value is None else value
+    def number(self, key, value=_READ):
+        """A float: ``value`` (an item of a list under ``key``), else the value of ``key``
+        (JSON null: NaN, the writer's non-finite value)."""
+        v = self.get(key) if value is _READ else value
         if v is None:
             return math.nan
         if isinstance(v, bool) or not isinstance(v, (int, float)):

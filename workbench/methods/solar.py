@@ -687,14 +687,19 @@ def sun_line_partners(problem, x, step_deg=SUN_LINE_PARTNER_STEP_DEG, nfev=PARTN
             for i, c in enumerate(cands)]
 
 
-def solar_ambiguities(problem, x, minima, residuals):
+def solar_ambiguities(problem, x, minima, residuals, model_error=None):
     """The ambiguity report of a method-S fit at ``x`` (:func:`~workbench.fit.ambiguity.ambiguity_report`).
 
     Candidates: the Sun-line partners of ``x`` (:func:`sun_line_partners`)
     and the other distinct minima of the search; ``residuals`` (m, k) of
-    ``x`` give the noise (:meth:`Problem.effective_noise`) every chi-square uses.
+    ``x`` give the noise (:meth:`Problem.effective_noise`) every chi-square
+    uses, with the model-error sigma (k,) of a fit without albedo
+    (:meth:`Problem.model_error_sigma`) added in quadrature, as the
+    noise-floor test adds it.
     """
     sigma = problem.effective_noise(residuals)
+    if model_error is not None:
+        sigma = np.hypot(sigma, model_error)
     best = solar_candidate(problem, x, "best", sigma)
     cands = [solar_candidate(problem, xp, label, sigma) for xp, label in sun_line_partners(problem, x)]
     cands += [solar_candidate(problem, m.x, m.source, sigma) for m in minima[1:]]
@@ -743,7 +748,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     model_grid = problem.grid_currents(x[None, :])[0]
     model_error = problem.model_error_sigma(x)
     ambiguities = None if cancel.is_set() else solar_ambiguities(problem, x, search.minima,
-                                                                  model_raw - problem.y_raw)
+                                                                  model_raw - problem.y_raw, model_error)
     test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
     simplified = " with the model error of the albedo left out" if model_error is not None else ""
     message = search.message or (
