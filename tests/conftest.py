@@ -37,14 +37,14 @@ def panel_server(tmp_path_factory):
     ``{"url", "proc", "port", "log"}``.
 
     The upload limit is set to 1 MB (``WORKBENCH_MAX_UPLOAD_MB``) so the
-    refusal of a larger file can be tested. A closed page's session is
-    destroyed within about 2 s (Bokeh's default: 15 s, checked every 17 s), so
-    a fit a test leaves running stops before the next test's page is built.
+    refusal of a larger file can be tested. Bokeh's own session lifetimes:
+    a shorter one can discard a session whose page has not yet connected
+    (a loaded machine), and a theme switch's new page loses the session
+    it takes over.
     """
     log = tmp_path_factory.mktemp("panel") / "serve.log"
     env = dict(os.environ, WORKBENCH_MAX_UPLOAD_MB="1", BOKEH_LOG_LEVEL="info")
-    args = ["--liveness", "--check-unused-sessions", "1000", "--unused-session-lifetime", "1000"]
-    with served_app(log, env, panel_args=args) as server:
+    with served_app(log, env) as server:
         yield server
 
 
