@@ -299,6 +299,8 @@ def format_result(result):
         rows.append(f"noise-floor test: reduced chi-square {result.chi2:.3f}, {test} "
                     f"(at the floor when p >= {ACCEPT_P:g}): {'reached' if result.floor_reached else 'NOT reached'}")
     rows.append(f"{result.generations} generations, {result.evaluations} evaluations, {result.wall_s:.1f} s")
+    if getattr(result, "search_path", None) is not None and method.letter == "S":
+        rows.append(f"search path: {result.search_path}")
     if len(result.minima) > 1:
         m = result.minima[1]
         unit = f" {method.J_unit}" if method.J_unit else ""

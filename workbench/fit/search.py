@@ -171,6 +171,40 @@ class Search:
     report: object
 
 
+def progress_reporter(problem, t_start, ev0, on_generation, state):
+    """``report(stage, x, J)``: a :class:`Progress` with the totals so far
+    (``state``: the current ``restart`` and ``generations``)."""
+    def report(stage, x, J):
+        if on_generation is not None:
+            el = time.perf_counter() - t_start
+            on_generation(Progress(restart=state["restart"], generation=state["generations"], best_J=J,
+                                   best=problem.pmap.values(x), evaluations=problem.evaluations - ev0,
+                                   elapsed_s=el, stage=stage,
+                                   evals_per_s=(problem.evaluations - ev0) / max(el, 1e-9)))
+    return report
+
+
+def start_minima(problem, x, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name, source,
+                 scan_stage):
+    """A :class:`Search` from one start ``x`` instead of DE runs: ``x`` turned
+    by ``rotations(x)`` about ``axis_name``, each candidate polished (as after a
+    DE run of :func:`search_minima`), the distinct minima kept."""
+    report = progress_reporter(problem, t_start, ev0, on_generation, {"restart": 0, "generations": 0})
+    found = []
+    for i, c in enumerate(rotations(x)):
+        if cancel.is_set():
+            break
+        label = source + (f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
+        found.append(minimum(problem, polish(problem, c)[0], label))
+    if not found:
+        found.append(minimum(problem, wrap_free(problem.pmap, x), source))
+    minima: list = []
+    _merge(minima, found)
+    report(scan_stage, minima[0].x, minima[0].J)
+    message = "cancelled: the best solution so far is reported" if cancel.is_set() else ""
+    return Search(minima=minima, history=[], generations=0, message=message, report=report)
+
+
 def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name,
                   scan_stage):
     """The restart loop common to methods S and G.
@@ -195,15 +229,7 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
     published = de.strategy == "published"
     minima, history, message = [], [], ""
     state = {"restart": 0, "generations": 0}
-
-    def report(stage, x, J):
-        if on_generation is not None:
-            el = time.perf_counter() - t_start
-            on_generation(Progress(restart=state["restart"], generation=state["generations"], best_J=J,
-                                   best=pmap.values(x), evaluations=problem.evaluations - ev0,
-                                   elapsed_s=el, stage=stage,
-                                   evals_per_s=(problem.evaluations - ev0) / max(el, 1e-9)))
-
+    report = progress_reporter(problem, t_start, ev0, on_generation, state)
     for k in range(1 if published else de.restarts):
         state["restart"] = k
         run = run_de(problem, de.seed + k, strategy="published" if published else "robust",

@@ -73,6 +73,8 @@ class Key:
 #: Allowed ``[de].strategy`` and ``[de].objective``.
 DE_STRATEGIES = ("robust", "published")
 DE_OBJECTIVES = ("auto", "smoothed", "raw")
+#: Allowed ``[de].start`` (method S): DE alone, or the Sun-vector start with DE as the fallback.
+DE_STARTS = ("de", "sun-vector")
 
 #: One line per estimable parameter (``[parameters]`` and ``[truth]``).
 PARAMETER_MEANINGS = {
@@ -198,6 +200,10 @@ CASE_KEYS = {
         Key("objective", "string", "auto", "",
             "what DE fits: the smoothed grid or the raw samples; auto: smoothed for published, raw for robust",
             DE_OBJECTIVES),
+        Key("start", "string", "de", "",
+            "method S: de, the DE search alone; sun-vector, the Sun direction per lit sample fitted by the "
+            "dynamics, then polished on the currents, with the DE search only when that misses the noise floor",
+            DE_STARTS),
     ),
     "truth": tuple(
         Key(n, "number", Text("the fixed value of [parameters]"), PARAMETERS[n].unit, PARAMETER_MEANINGS[n])

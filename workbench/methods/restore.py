@@ -214,7 +214,17 @@ def _restore_solar(case, telemetry, d):
         sigma_rel=d.number("sigma_rel"), noise_sigma=np.array(noise, dtype=float),
         model_error_sigma=_model_error(d, len(noise)),
         model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0],
-        outliers=outliers)
+        outliers=outliers, search_path=_search_path(d))
+
+
+def _search_path(d):
+    """The saved search path (an older result has none: it was DE)."""
+    v = d.doc.get("search_path")
+    if v is None:
+        return "differential evolution"
+    if not isinstance(v, str):
+        d.fail("search_path", f"expected a string, got {v!r}")
+    return v
 
 
 def _model_error(d, k):

@@ -34,8 +34,16 @@ from workbench.fit.noise_floor import ACCEPT_P, channel_floor_test, unabsorbed_m
 from workbench.fit.outliers import Outliers, find_outliers
 from workbench.fit.polish import polish, steps
 from workbench.fit.results import FitResult, insert_after, jsonable
-from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
+from workbench.fit.search import (
+    ROTATION_STEP_DEG,
+    Minimum,
+    final_estimate,
+    fit_setup,
+    search_minima,
+    start_minima,
+)
 from workbench.fit.statistics import central_jacobian
+from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series, sun_vector_series
 from workbench.io.case import Parameter
 from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
 
@@ -189,6 +197,11 @@ class Problem:
         if self._on_grid is not None:
             return q[:, self._on_grid]
         return attitude_at(self.arc, q, w, self.samples.t)
+
+    def sample_sun_B(self, X):
+        """Model Sun directions in body axes (S, m, 3) at the raw sample times."""
+        qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(X)))
+        return np.einsum("smij,mj->smi", attitude_matrix(qs), self.samples.sun_O)
 
     def raw_currents(self, X):
         """Model currents (S, m, k) at the raw sample times."""
@@ -509,6 +522,8 @@ class SolarResult(FitResult):
         noise-floor test added to its noise (:meth:`Problem.model_error_sigma`), A.
     outliers : workbench.fit.outliers.Outliers, optional
         The outlier test at the estimate (its ``mask`` the residuals left out).
+    search_path : str
+        Which search gave the estimate (``[de].start``, :data:`SEARCH_PATHS`).
     """
 
     J_smoothed: float
@@ -519,6 +534,7 @@ class SolarResult(FitResult):
     model_raw: np.ndarray
     model_error_sigma: np.ndarray | None = None
     outliers: Outliers | None = None
+    search_path: str = "differential evolution"
 
     def robust_document(self):
         """``shadow_edge`` and ``outlier_test`` of the result JSON (``docs/formats.md``)."""
@@ -550,7 +566,8 @@ class SolarResult(FitResult):
         doc = insert_after(self._document(), "sigma_fit", {"sigma_rel": self.sigma_rel})
         doc = insert_after(doc, "history", {
             "J_smoothed": self.J_smoothed, "n_smoothed": self.n_smoothed,
-            "de_objective": self.problem.fit_on if self.problem else None})
+            "de_objective": self.problem.fit_on if self.problem else None,
+            "search_path": self.search_path})
         doc = insert_after(doc, "noise_floor_reached", {
             "noise_sigma_a": [float(s) for s in self.noise_sigma],
             "noise_source": self.problem.noise_source if self.problem else None,
@@ -698,6 +715,47 @@ def solar_ambiguities(problem, x, minima, residuals):
     return ambiguity_report(best, cands, noise=f"per-panel noise sigma of the best fit ({problem.noise_source})")
 
 
+#: The ``search_path`` of a result: which search gave the estimate.
+SEARCH_PATHS = {
+    "de": "differential evolution",
+    "sun-vector": "sun-vector",
+    "fallback": "sun-vector, then differential evolution",
+    "no-sun": "differential evolution: fewer than three non-coplanar lit normals",
+}
+
+
+def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
+    """The estimate of the Sun-vector start (``[de].start = "sun-vector"``), if it reaches the noise floor.
+
+    The Sun directions in body axes per lit sample
+    (:func:`workbench.fit.sun_vector_start.sun_vector_series`), the
+    dynamics fitted to them (:func:`~workbench.fit.sun_vector_start.fit_sun_series`),
+    then the current model: the fit turned about the Sun line at t0 and
+    each turn polished (:func:`workbench.fit.search.start_minima`), the best
+    polished on the raw samples (:func:`workbench.fit.search.final_estimate`).
+
+    Returns
+    -------
+    est : workbench.fit.search.Estimate or None
+        None when the DE search must run: too few samples with three
+        non-coplanar lit normals, or the polished fit misses the noise floor.
+    path : str
+        The ``search_path`` (:data:`SEARCH_PATHS`) the result will report.
+    """
+    series = sun_vector_series(problem)
+    if series.n < MIN_ESTIMATES:
+        return None, SEARCH_PATHS["no-sun"]
+    x, _ = fit_sun_series(problem, series, cancel)
+    search = start_minima(problem, x, t_start, ev0, on_generation, cancel, solar_minimum,
+                          lambda v: sun_line_rotations(problem, v), "the Sun line",
+                          f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan")
+    est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
+                         label=", polished on raw samples")
+    if est.final.at_floor or cancel.is_set():
+        return est, SEARCH_PATHS["sun-vector"]
+    return None, SEARCH_PATHS["fallback"]
+
+
 def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, problem=None):
     """Reconstruct the attitude motion from solar-panel currents (method S).
 
@@ -724,10 +782,15 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     problem = problem or build_problem(case, telemetry)
     problem.outliers = None     # a problem may be fitted again
     case, de, pmap, cancel, ev0 = fit_setup(problem, cancel)
-    search = search_minima(problem, t_start, ev0, on_generation, cancel, solar_minimum,
-                           lambda x: sun_line_rotations(problem, x), "the Sun line", "sun-line scan")
-    est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
-                         label=", polished on raw samples")
+    est, path = None, SEARCH_PATHS["de"]
+    if de.start == "sun-vector":
+        est, path = sun_vector_estimate(problem, t_start, ev0, on_generation, cancel)
+    if est is None:
+        search = search_minima(problem, t_start, ev0, on_generation, cancel, solar_minimum,
+                               lambda x: sun_line_rotations(problem, x), "the Sun line", "sun-line scan")
+        est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
+                             label=", polished on raw samples")
+    search = est.search
     est, outliers = find_sample_outliers(problem, search, est, cancel)
     x, res, final = est.x, est.res, est.final
     evaluations = problem.evaluations - ev0
@@ -750,6 +813,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     note = robust_note(problem, outliers)
     if note:
         message = f"{message}; {note}"
+    if de.start != "de":
+        message = f"{message}; search path: {path}"
     return SolarResult(
         case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
         correlation=est.correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
@@ -761,7 +826,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
         n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
         noise_sigma=problem.effective_noise(model_raw - problem.y_raw),
-        model_grid=model_grid, model_raw=model_raw, outliers=outliers)
+        model_grid=model_grid, model_raw=model_raw, outliers=outliers, search_path=path)
 
 
 def recovery_errors(result, truth, q0_true):

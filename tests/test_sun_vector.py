@@ -1,0 +1,128 @@
+"""The Sun-vector start of method S (``[de] start = "sun-vector"``).
+
+Truths: the simulator's own attitude (``workbench.simulation.simulate``, the
+true attitude history and noisy currents) for the Sun directions the currents
+give; linear algebra for the rank test; the default DE search of the same
+case for the number of model evaluations.
+"""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench.core.errors import InputError
+from workbench.core.frames import attitude_matrix
+from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
+from workbench.fit.sun_vector_start import sun_vector_series
+from workbench.io.case import load_case
+from workbench.methods.solar import SEARCH_PATHS, build_problem, reconstruct_solar
+from workbench.simulation import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "data" / "aist-like" / "case.toml"
+
+#: The normalised errors of estimates within their stated uncertainty have an
+#: RMS of 1; over 2 x ~40 components its sampling spread is about +-0.11
+#: (1 sigma), so 0.7..1.4 is a ~3 sigma band.
+RMS_BAND = (0.7, 1.4)
+
+
+def normalised_errors(case, seed):
+    """Whitened errors (2 n,) of the Sun-vector series on simulated currents of ``case``."""
+    sim = simulate(case, seed=seed, noise_sigma=0.01)
+    problem = build_problem(case, sim.telemetry())
+    series = sun_vector_series(problem)
+    # the simulator's true attitude at the sample times (which fall on its grid)
+    k = np.rint(problem.samples.t[series.index] / case.step_s).astype(int)
+    assert np.allclose(sim.t_grid[k], problem.samples.t[series.index])
+    sun_true = np.einsum("nij,nj->ni", attitude_matrix(sim.q[k]), problem.samples.sun_O[series.index])
+    e = np.einsum("nij,nj->ni", series.whiten, sun_true - series.sun_B)
+    return e.ravel(), series
+
+
+def test_sun_vector_is_within_its_uncertainty_without_albedo():
+    case = load_case(SAMPLE).replace(albedo="none")
+    e, series = normalised_errors(case, seed=11)
+    assert series.n >= 20
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    assert RMS_BAND[0] < rms < RMS_BAND[1], rms
+
+
+def test_sun_vector_is_within_its_uncertainty_with_albedo_corrected():
+    # the sample case's Lambertian albedo with A = 0.102: its current on the
+    # lit panels is corrected by iteration, A estimated from the unlit ones
+    case = load_case(SAMPLE)
+    e, series = normalised_errors(case, seed=12)
+    assert series.n >= 20
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    assert RMS_BAND[0] < rms < RMS_BAND[1], rms
+    # the unlit panels' albedo current moves A from the start guess (mid-box,
+    # 0.5) towards the truth, 0.102 (measured over seeds 10..17: 0.065..0.106;
+    # the average over the turn about the Sun line biases it low)
+    assert abs(series.albedo - 0.102) < 0.1
+
+
+def test_coplanar_lit_normals_fail_the_rank_test():
+    n = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0.6, 0.8, 0], [0, 0, 1]], dtype=float)
+    lit = np.array([[1, 1, 1, 1, 0],       # all in the z = 0 plane
+                    [1, 1, 0, 0, 1],       # three orthogonal normals
+                    [1, 0, 0, 0, 1]], dtype=bool)   # two only
+    assert lit_rank_ok(n, lit).tolist() == [False, True, False]
+
+
+def test_sun_line_family_keeps_the_sun_direction_and_whitening_inverts_the_covariance():
+    rng = np.random.default_rng(3)
+    sB = rng.normal(size=(4, 3))
+    sB /= np.linalg.norm(sB, axis=1, keepdims=True)
+    sO = rng.normal(size=(4, 3))
+    sO /= np.linalg.norm(sO, axis=1, keepdims=True)
+    A = sun_line_family(sB, sO, np.radians([0.0, 90.0, 200.0]))
+    assert np.allclose(np.einsum("amij,mj->ami", A, sO), sB[None], atol=1e-12)
+    assert np.allclose(A @ np.swapaxes(A, -1, -2), np.eye(3), atol=1e-12)
+    # a tangent covariance: W C W^T is the identity
+    P = np.eye(3) - sB[:, :, None] * sB[:, None, :]
+    C = P @ np.diag([1e-4, 4e-4, 9e-4]) @ P
+    W = tangent_whitening(sB, C)
+    assert np.allclose(W @ C @ np.swapaxes(W, -1, -2), np.eye(2), atol=1e-9)
+
+
+def test_panels_on_two_faces_fall_back_to_de_and_say_so():
+    # four panels on two faces: no sample has three non-coplanar lit normals
+    case = load_case(SAMPLE)
+    case = case.replace(panels=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]]),
+                        panel_columns=["I1", "I2", "I3", "I4"], imax_a=np.full(4, 0.95), duration_s=900.0,
+                        noise_sigma_a=np.full(4, 0.01),
+                        de=dataclasses.replace(case.de, start="sun-vector", population=10, max_generations=3,
+                                               min_generations=0, restarts=1))
+    sim = simulate(case, seed=5)
+    result = reconstruct_solar(case, telemetry=sim.telemetry())
+    assert result.search_path == SEARCH_PATHS["no-sun"]
+    assert result.search_path.startswith("differential evolution: fewer than three non-coplanar")
+    assert result.generations > 0
+    assert result.to_json()["search_path"] == result.search_path
+    assert result.message.endswith(f"search path: {result.search_path}")
+
+
+def test_bad_start_is_refused_naming_the_key():
+    text = SAMPLE.read_text().replace("seed = 1\n", 'seed = 1\nstart = "sunvector"\n')
+    with pytest.raises(InputError) as e:
+        load_case(text, base_dir=SAMPLE.parent)
+    assert "[de].start" in str(e.value) and "sun-vector" in str(e.value)
+
+
+@pytest.mark.slow
+def test_sample_case_reaches_the_floor_with_few_evaluations_from_the_sun_vector():
+    # truth: the default DE search of the same case (it reaches the floor too)
+    case = load_case(SAMPLE)
+    sv = reconstruct_solar(case.replace(de=dataclasses.replace(case.de, start="sun-vector")))
+    de = reconstruct_solar(case)
+    print(f"evaluations: sun-vector {sv.evaluations}, de {de.evaluations}")
+    assert sv.search_path == "sun-vector" and sv.generations == 0
+    assert de.search_path == "differential evolution"
+    assert sv.floor_reached and de.floor_reached
+    assert 3 * sv.evaluations <= de.evaluations
+    # the same minimum: within 3 sigma of each other in every parameter
+    for n in de.names:
+        assert abs(sv.values[n] - de.values[n]) < 3 * de.sigma[n], n
