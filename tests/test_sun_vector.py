@@ -12,11 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from workbench.cli import format_result
 from workbench.core.errors import InputError
 from workbench.core.frames import attitude_matrix
 from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
 from workbench.fit.sun_vector_start import sun_vector_series
-from workbench.io.case import load_case
+from workbench.io.case import Parameter, load_case
 from workbench.methods.solar import SEARCH_PATHS, build_problem, reconstruct_solar
 from workbench.simulation import simulate
 
@@ -88,14 +89,23 @@ def test_sun_line_family_keeps_the_sun_direction_and_whitening_inverts_the_covar
     assert np.allclose(W @ C @ np.swapaxes(W, -1, -2), np.eye(2), atol=1e-9)
 
 
+def small_search(case, **changes):
+    """``case`` with a short DE (the path is under test, not the search) and
+    lambda, mu, A and p fixed at the truth (shorter polishes)."""
+    params = dict(case.parameters)
+    for n in ("A", "lambda", "mu", "p"):
+        params[n] = Parameter(n, value=case.truth[n])
+    return case.replace(parameters=params, **changes,
+                        de=dataclasses.replace(case.de, start="sun-vector", population=10, max_generations=3,
+                                               min_generations=0, restarts=1))
+
+
 def test_panels_on_two_faces_fall_back_to_de_and_say_so():
     # four panels on two faces: no sample has three non-coplanar lit normals
     case = load_case(SAMPLE)
-    case = case.replace(panels=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]]),
-                        panel_columns=["I1", "I2", "I3", "I4"], imax_a=np.full(4, 0.95), duration_s=900.0,
-                        noise_sigma_a=np.full(4, 0.01),
-                        de=dataclasses.replace(case.de, start="sun-vector", population=10, max_generations=3,
-                                               min_generations=0, restarts=1))
+    case = small_search(case, panels=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]]),
+                        panel_columns=["I1", "I2", "I3", "I4"], imax_a=np.full(4, 0.95), duration_s=600.0,
+                        noise_sigma_a=np.full(4, 0.01))
     sim = simulate(case, seed=5)
     result = reconstruct_solar(case, telemetry=sim.telemetry())
     assert result.search_path == SEARCH_PATHS["no-sun"]
@@ -103,6 +113,21 @@ def test_panels_on_two_faces_fall_back_to_de_and_say_so():
     assert result.generations > 0
     assert result.to_json()["search_path"] == result.search_path
     assert result.message.endswith(f"search path: {result.search_path}")
+
+
+def test_a_start_that_misses_the_noise_floor_falls_back_to_de_and_says_so():
+    # currents simulated with 0.01 A noise but declared 0.001 A: no fit can
+    # reach the floor (reduced chi-square about 100), so DE must run after the start
+    case = load_case(SAMPLE)
+    case = small_search(case, duration_s=600.0, noise_sigma_a=np.full(6, 0.001))
+    # a psi box short of the full turn: no scan about the Sun line (one polish per path)
+    case.parameters["psi"] = Parameter("psi", bounds=(0.0, np.radians(350.0)))
+    sim = simulate(case, seed=6, noise_sigma=0.01)
+    result = reconstruct_solar(case, telemetry=sim.telemetry())
+    assert not result.floor_reached
+    assert result.search_path == "sun-vector, then differential evolution"
+    assert result.generations > 0
+    assert f"search path: {result.search_path}" in format_result(result)
 
 
 def test_bad_start_is_refused_naming_the_key():
