@@ -42,6 +42,7 @@ from workbench.core.sun_vector import (
     sun_vectors,
     tangent_whitening,
 )
+from workbench.fit.attitude import full_attitude_box
 from workbench.fit.statistics import central_jacobian
 
 #: Rounds of the albedo correction (Sun estimate -> albedo current -> Sun estimate).
@@ -64,6 +65,9 @@ N_STARTS = 3
 
 #: Candidates per block of the rate grid (memory).
 GRID_BLOCK = 20000
+
+#: Grid points per rate axis at most (sparse sampling: a coarser step).
+GRID_MAX_PER_AXIS = 64
 
 #: Least-squares evaluations per window of the dynamics fit.
 WINDOW_NFEV = 30
@@ -212,8 +216,8 @@ def rate_starts(series, pmap, window_s=WINDOW_S, n_starts=N_STARTS):
     if len(first) < 3:
         first = np.arange(min(3, series.n))
     span = float(series.t[first[-1]] - series.t[first[0]])
-    step = math.radians(GRID_TURN_DEG) / max(span, 1.0)
     lo, hi = _rate_box(pmap)
+    step = max(math.radians(GRID_TURN_DEG) / max(span, 1.0), float(np.max(hi - lo)) / GRID_MAX_PER_AXIS)
     axes = [np.arange(a, b + 0.5 * step, step) if b > a else np.array([a]) for a, b in zip(lo, hi, strict=True)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     cost = np.empty(len(grid))
@@ -284,9 +288,10 @@ def fit_sun_series(problem, series, cancel=None):
     h = 1e-6 * np.maximum(pmap.upper - pmap.lower, 1e-6)[sub]
     omegas, first = rate_starts(series, pmap)
     lo, hi = pmap.lower[sub], pmap.upper[sub]
-    # the angles may leave the box (every attitude is in it); the polish wraps them
-    angles = [k for k, j in enumerate(sub) if pmap.free[j] in ("psi", "alpha", "phi")]
-    lo[angles], hi[angles] = -np.inf, np.inf
+    if full_attitude_box(pmap):
+        # the angles may leave the box (every attitude is in it); the polish wraps them
+        angles = [k for k, j in enumerate(sub) if pmap.free[j] in ("psi", "alpha", "phi")]
+        lo[angles], hi[angles] = -np.inf, np.inf
 
     def residuals(rows, base):
         def fun(Xs):
