@@ -81,6 +81,11 @@ MIN_ESTIMATES = 4
 #: model's polish and noise-floor test decide.
 ACCEPT_CHI2_RATIO = 2.0
 
+#: Turns about the Sun line at t0 tried for each rate start (deg): the Sun
+#: directions fix the attitude only up to that turn, which the torques then
+#: tell apart; a wrong turn can hold the fit in a local minimum.
+START_TURNS_DEG = (0.0, 90.0, 180.0, 270.0)
+
 #: Rate starts whose kinematic cost exceeds the best's by more than this
 #: many times the window's degrees of freedom are dropped.
 START_COST_RATIO = 10.0
@@ -244,16 +249,17 @@ def rate_starts(series, pmap, window_s=WINDOW_S, n_starts=N_STARTS):
     return np.array(out[:n_starts]), first
 
 
-def start_vector(problem, series, omega_B):
+def start_vector(problem, series, omega_B, turn=0.0):
     """The parameter vector of a start: rates ``omega_B`` at t0 and the t0
     attitude that puts the first Sun estimate, carried back to t0 at those
-    rates, on the Sun line; inertia ratios mid-box, A from the series, p 0."""
+    rates, on the Sun line, turned by ``turn`` (rad) about it; inertia
+    ratios mid-box, A from the series, p 0."""
     pmap = problem.pmap
     rate = float(np.linalg.norm(omega_B))
     s = series.sun_B[0]
     if rate > 0:
         s = rotation_matrices(omega_B / rate, rate * series.t[0]) @ s
-    A_BO = sun_line_family(s[None], problem.arc.sun_O[:1], [0.0])[0, 0]
+    A_BO = sun_line_family(s[None], problem.arc.sun_O[:1], [turn])[0, 0]
     psi, alpha, phi = euler_from_quaternion(quaternion_from_matrix(A_BO))
     x = 0.5 * (pmap.lower + pmap.upper)
     given = {"wx": omega_B[0], "wy": omega_B[1], "wz": omega_B[2], "psi": psi, "alpha": alpha, "phi": phi,
@@ -272,7 +278,8 @@ NOT_IN_SUN = ("A",)
 def fit_sun_series(problem, series, cancel=None):
     """The parameter vector whose Sun directions best fit ``series``.
 
-    Rate starts from :func:`rate_starts`; each fitted by least squares
+    Rate starts from :func:`rate_starts`, each with the turns
+    :data:`START_TURNS_DEG` about the Sun line; each fitted by least squares
     (scipy ``least_squares``, trf, central-difference Jacobian in one batched
     call) to windows from the first estimate doubling in length until the
     whole series; the best by chi-square over the whole series.
@@ -307,10 +314,11 @@ def fit_sun_series(problem, series, cancel=None):
         return fun
 
     best = None
-    for w0 in omegas:
+    starts = [(w0, math.radians(a)) for w0 in omegas for a in START_TURNS_DEG]
+    for w0, turn in starts:
         if cancel is not None and cancel.is_set():
             break
-        x = start_vector(problem, series, w0)
+        x = start_vector(problem, series, w0, turn)
         end = series.t[first[-1]]
         while True:
             end = 2 * end - series.t[0] if end > series.t[0] else series.t[0] + 2 * WINDOW_S
