@@ -37,9 +37,9 @@ sys.path.insert(0, str(ROOT))
 
 from workbench.core.constants import R_EARTH_EQ  # noqa: E402
 from workbench.core.frames import wrap_angle  # noqa: E402
-from workbench.io.case import Parameter, load_case  # noqa: E402
+from workbench.io.case import load_case  # noqa: E402
 from workbench.methods import reconstruct, recovery_errors  # noqa: E402
-from workbench.simulation import simulate  # noqa: E402
+from workbench.simulation import box_about_truth, simulate  # noqa: E402
 
 #: Half-width of the search box about the truth (SI), as in tests/test_robust.py.
 HALF_BOX = {"wx": math.radians(0.05), "wy": math.radians(0.05), "wz": math.radians(0.05),
@@ -52,10 +52,7 @@ SCENARIOS = {"equatorial": {"shadow_radius_m": R_EARTH_EQ}, "spikes": {"spikes":
 
 def small_case(shift_s):
     c = load_case(ROOT / "data" / "aist-like" / "case.toml")
-    c = c.replace(start=c.start + timedelta(seconds=shift_s))
-    for n, h in HALF_BOX.items():
-        v = c.truth[n]
-        c.parameters[n] = Parameter(n, bounds=(v - h, v + h))
+    c = box_about_truth(c.replace(start=c.start + timedelta(seconds=shift_s)), HALF_BOX)
     c.de.population, c.de.max_generations, c.de.restarts, c.de.min_generations = 20, 40, 1, 0
     return c
 

@@ -17,11 +17,11 @@ import pytest
 from workbench.core.constants import R_EARTH_EQ, R_EARTH_MEAN
 from workbench.core.environment import SHADOW_RADIUS_BAND_M, illuminated_fraction, shadow_edge
 from workbench.fit.outliers import OUTLIER_FALSE_ALARM, find_outliers
-from workbench.io.case import Parameter, load_case
+from workbench.io.case import load_case
 from workbench.io.samples import sample_case
 from workbench.methods import build_problem, reconstruct, recovery_errors
 from workbench.methods.restore import restore_result
-from workbench.simulation import simulate
+from workbench.simulation import box_about_truth, simulate
 
 #: Half-width of the search box about the truth (SI): rates 0.05 deg/s,
 #: angles 30 deg, inertia ratios 0.1, albedo 0.1, p 30 A s/kg; many sigma wide.
@@ -40,10 +40,7 @@ N_SIGMA = 3.0
 @pytest.fixture(scope="module")
 def case():
     c = load_case(sample_case("aist-like"))
-    c = c.replace(start=c.start + timedelta(seconds=START_SHIFT_S))
-    for n, h in HALF_BOX.items():
-        v = c.truth[n]
-        c.parameters[n] = Parameter(n, bounds=(v - h, v + h))
+    c = box_about_truth(c.replace(start=c.start + timedelta(seconds=START_SHIFT_S)), HALF_BOX)
     c.de.population, c.de.max_generations, c.de.restarts, c.de.min_generations = 20, 40, 1, 0
     return c
 

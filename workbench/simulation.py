@@ -22,7 +22,7 @@ from workbench.core.frames import euler_from_quaternion
 from workbench.core.gnss import gnss_geometry
 from workbench.core.sensors import antenna_axis_orbital, visible
 from workbench.io.atomic import write_json_atomic
-from workbench.io.case import PARAMETERS
+from workbench.io.case import PARAMETERS, Parameter
 from workbench.io.telemetry import (
     BIRDS_PANELS,
     BirdsTelemetry,
@@ -415,3 +415,17 @@ def simulate_birds(seed=0, truth=None, imax=BIRDS_LIKE_IMAX, offsets=BIRDS_LIKE_
     return BirdsSimulation(telemetry=tel, truth=tr, imax=imax, offsets=offsets,
                            t_sunlit=(float(t[n_e]), float(t[-1])), q=q[0], omega_B=w[0],
                            currents_true=cur_true)
+
+
+def box_about_truth(case, half_widths):
+    """A copy of ``case`` with the parameters of ``half_widths`` free in
+    ``truth +- half width`` (SI; from ``[truth]``).
+
+    The small fits of robustness checks: a box a few sigma wide, known to
+    hold the truth, which a short DE run and the polish finish.
+    """
+    c = case.replace()
+    for n, h in half_widths.items():
+        v = c.truth[n]
+        c.parameters[n] = Parameter(n, bounds=(v - h, v + h))
+    return c
