@@ -158,12 +158,16 @@ def test_upload_stream_and_stop_a_run_then_a_run_to_its_end_and_its_result(page,
     page.get_by_role("button", name="▶ Run fit").click()
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=180)
     run_s = time.monotonic() - t0
-    points = plotted_points(page)
+    # the status line can come before the plot's last update reaches the page
+    deadline = time.monotonic() + 60
+    while (points := plotted_points(page)) != first_gens and time.monotonic() < deadline:
+        time.sleep(0.2)
     print(f"second run {run_s:.1f} s, {points} points (the stopped run had {stopped_points})")
     assert points == first_gens
     wait_text(page, "Estimated parameters")
+    # the stopped run's table is replaced by this run's: wait for each row, not a count at one instant
     for name in PARAMETER_NAMES:
-        assert page.get_by_role("cell", name=name, exact=True).count() >= 1, name
+        page.get_by_role("cell", name=name, exact=True).first.wait_for(timeout=60000)
     time.sleep(1.0)
     shot(page, "04_result")
     # the result JSON downloads and names every parameter
