@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from workbench.core.frames import attitude_matrix, quaternion_about_axis
+
 #: A panel counts as lit at the first pass when its current, less the
 #: modelled albedo, exceeds this many noise sigmas.
 LIT_SIGMA = 3.0
@@ -40,13 +42,13 @@ SELECT_ROUNDS = 3
 
 
 def rotation_matrices(axis: ArrayLike, angle: ArrayLike) -> NDArray[np.float64]:
-    """Rodrigues' rotation matrices (..., 3, 3) turning vectors by ``angle`` about unit ``axis``."""
-    a = np.asarray(axis, dtype=float)
-    t = np.asarray(angle, dtype=float)[..., None, None]
-    K = np.zeros(a.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -a[..., 2], a[..., 1], -a[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = a[..., 2], -a[..., 1], a[..., 0]
-    return np.eye(3) + np.sin(t) * K + (1.0 - np.cos(t)) * (K @ K)
+    """Active rotation matrices (..., 3, 3) turning vectors by ``angle`` about unit ``axis``.
+
+    The transpose of :func:`workbench.core.frames.attitude_matrix` of
+    :func:`~workbench.core.frames.quaternion_about_axis` (that matrix maps
+    components into the turned frame, i.e. turns vectors by ``-angle``).
+    """
+    return attitude_matrix(quaternion_about_axis(axis, -np.asarray(angle, dtype=float)))
 
 
 def lit_rank_ok(normals_B: ArrayLike, lit: ArrayLike, tol: float = RANK_TOL) -> NDArray[np.bool_]:
