@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +128,9 @@ class Problem:
     evaluations: int = 0
     edge: np.ndarray | None = None
     outliers: np.ndarray | None = None
+    #: the raw-sample geometry with the Lambertian albedo terms (:meth:`omitted_currents`),
+    #: prepared on first use; not copied by ``dataclasses.replace``
+    lambert_samples: object = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n_points(self):
@@ -214,10 +217,10 @@ class Problem:
     def omitted_currents(self, x):
         """The Lambertian albedo current (m, k) at ``x`` that a fit without albedo leaves
         out, with A = :attr:`omitted_albedo` (``docs/design.md``, section 9)."""
-        if getattr(self, "_lambert_samples", None) is None:
-            self._lambert_samples = prepare_arc(self.case, epoch=self.samples.epoch, t=self.samples.t,
-                                                albedo_model="lambert")
-        s = self._lambert_samples
+        if self.lambert_samples is None:
+            self.lambert_samples = prepare_arc(self.case, epoch=self.samples.epoch, t=self.samples.t,
+                                               albedo_model="lambert")
+        s = self.lambert_samples
         qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(x)))
         args = (qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a)
         lit = panel_currents_batch(*args, np.array([self.omitted_albedo]), s.albedo_model, s.albedo_terms)
