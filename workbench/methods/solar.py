@@ -26,7 +26,7 @@ from workbench.core.arc import arc_grid, prepare_arc
 from workbench.core.environment import SHADOW_RADIUS_BAND_M, check_arc_epoch, shadow_edge
 from workbench.core.errors import InputError
 from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia, model_currents
-from workbench.core.frames import attitude_matrix, euler_from_quaternion, quaternion_distance, wrap_angle
+from workbench.core.frames import attitude_matrix, euler_from_quaternion, quaternion_distance, rotate, wrap_angle
 from workbench.core.sensors import panel_currents_batch
 from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import initial_quaternion, rotations_about
@@ -204,7 +204,7 @@ class Problem:
     def sample_sun_B(self, X):
         """Model Sun directions in body axes (S, m, 3) at the raw sample times."""
         qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(X)))
-        return np.einsum("smij,mj->smi", attitude_matrix(qs), self.samples.sun_O)
+        return rotate(attitude_matrix(qs), self.samples.sun_O)
 
     def raw_currents(self, X):
         """Model currents (S, m, k) at the raw sample times."""
@@ -685,7 +685,7 @@ def solar_candidate(problem, x, source, sigma):
     r = np.where(problem.use, problem.raw_currents(x[None, :])[0] - problem.y_raw, np.nan)
     q, w = problem.histories(x[None, :])
     lit = problem.arc.illum > 0.5
-    sun_B = np.einsum("nij,nj->ni", attitude_matrix(q[0][lit]), problem.arc.sun_O[lit])
+    sun_B = rotate(attitude_matrix(q[0][lit]), problem.arc.sun_O[lit])
     v = problem.pmap.values(x)
     return Candidate(source=source, chi2=float(np.nansum((r / sigma[None, :]) ** 2)), J=float(np.nansum(r * r)),
                      q0=q[0, 0], omega0_B=w[0, 0], values={n: v[n] for n in problem.pmap.free},
