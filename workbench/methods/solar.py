@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -612,8 +612,10 @@ def solar_minimum(problem, x, source):
     J_raw = float(np.sum(np.where(problem.use, r, 0.0) ** 2))
     # the objective is J_raw itself when DE fits the raw samples
     J = J_raw if problem.fit_on == "raw" else float(problem.objective(x[None, :])[0])
-    # the noise-floor test without the residuals the outlier test leaves out here
-    use = problem.tested & ~problem.find_outliers(r).mask
+    # the noise-floor test without the outlying residuals: the set the fit is
+    # polished without once there is one (:func:`find_sample_outliers`), else
+    # those the outlier test leaves out here (a search minimum)
+    use = problem.use if problem.outliers is not None else problem.tested & ~problem.find_outliers(r).mask
     test = problem.floor_test(r, x, use=use)
     return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=test.reduced, q0=q0, source=source,
                    p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
@@ -636,25 +638,23 @@ def find_sample_outliers(problem, search, est, cancel):
     -------
     est : workbench.fit.search.Estimate
     outliers : workbench.fit.outliers.Outliers
-        The test at the returned estimate.
+        The test whose set the returned estimate was polished without: the
+        test at it once the set settled, else the test that chose the set.
     """
     def test_at(x):
         return problem.find_outliers(problem.raw_currents(x[None, :])[0] - problem.y_raw)
 
     # the estimate so far was polished on every tested residual
     problem.outliers = np.zeros(problem.y_raw.shape, dtype=bool)
-    test = test_at(est.x)
+    test = applied = test_at(est.x)
     for _ in range(OUTLIER_ROUNDS):
         if np.array_equal(test.mask, problem.outliers):
-            break
-        problem.outliers = test.mask
+            return est, test
+        problem.outliers, applied = test.mask, test
         est = final_estimate(problem, search, cancel, solar_minimum, "polish without outliers", on="raw",
                              label="")
         test = test_at(est.x)
-    if not np.array_equal(test.mask, problem.outliers):
-        # not settled: report the set the estimate was polished without
-        test = replace(test, mask=problem.outliers)
-    return est, test
+    return est, test if np.array_equal(test.mask, problem.outliers) else applied
 
 
 def robust_note(problem, outliers):
