@@ -55,7 +55,9 @@ class Minimum:
 
     ``chi2`` is the reduced chi-square of the noise-floor test, ``p`` its
     p-value at ``dof`` degrees of freedom against a noise estimate with
-    ``noise_dof`` (:mod:`workbench.fit.noise_floor`; ``inf``: known).
+    ``noise_dof`` (:mod:`workbench.fit.noise_floor`; ``inf``: known);
+    ``model_error_sigma`` (k,) the model-error sigma per channel the test
+    added to the noise (a deliberately simplified model; None otherwise).
     """
 
     x: np.ndarray
@@ -67,6 +69,7 @@ class Minimum:
     p: float = math.nan
     dof: int = 0
     noise_dof: float = math.inf
+    model_error_sigma: np.ndarray | None = None
 
     @property
     def at_floor(self):

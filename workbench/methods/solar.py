@@ -290,16 +290,15 @@ class Problem:
         n_k = np.isfinite(residuals).sum(axis=0)
         return np.where(fill, [von_neumann_dof(n) for n in n_k], nu)
 
-    def floor_test(self, residuals, x=None, use=None):
+    def floor_test(self, residuals, use=None, model_sigma=None):
         """The noise-floor test (:func:`workbench.fit.noise_floor.channel_floor_test`)
         of raw residuals (m, k) where ``use`` (default :attr:`use`): the
         channels' noise and its degrees of freedom, and, for a fit without
-        albedo at ``x``, the model error (:meth:`model_error_sigma`)."""
+        albedo, its model-error sigma ``model_sigma`` (k,) (:meth:`model_error_sigma`)."""
         use = self.use if use is None else use
         r = np.where(use, residuals, np.nan)
-        b = self.model_error_sigma(x, use) if x is not None else None
         return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
-                                  self.effective_noise_dof(r), b)
+                                  self.effective_noise_dof(r), model_sigma)
 
     def find_outliers(self, residuals):
         """The outlier test (:func:`workbench.fit.outliers.find_outliers`) on raw
@@ -616,9 +615,10 @@ def solar_minimum(problem, x, source):
     # polished without once there is one (:func:`find_sample_outliers`), else
     # those the outlier test leaves out here (a search minimum)
     use = problem.use if problem.outliers is not None else problem.tested & ~problem.find_outliers(r).mask
-    test = problem.floor_test(r, x, use=use)
+    model_error = problem.model_error_sigma(x, use)
+    test = problem.floor_test(r, use=use, model_sigma=model_error)
     return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=test.reduced, q0=q0, source=source,
-                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
+                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof, model_error_sigma=model_error)
 
 
 #: Rounds of the outlier test and re-polish at the end of a fit (the set left
@@ -812,7 +812,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     floor = final.at_floor
     model_raw = problem.raw_currents(x[None, :])[0]
     model_grid = problem.grid_currents(x[None, :])[0]
-    model_error = problem.model_error_sigma(x)
+    # the final minimum's test was taken over problem.use, as the statistics here
+    model_error = final.model_error_sigma
     ambiguities = None if cancel.is_set() else solar_ambiguities(problem, x, search.minima,
                                                                   model_raw - problem.y_raw, model_error)
     test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
