@@ -262,7 +262,7 @@ class GnssProblem:
         r = self.axis_residuals(self.zeta(np.atleast_2d(x)))[0]
         floor = self.expected_axis_error(x)
         self.sigma_axis = floor
-        chi2_sum = float(r @ r) / (0.5 * max(floor, 1e-9) ** 2)
+        chi2_sum = axis_chi2_sum(float(r @ r), floor)
         dof = max(2 * int(self.valid.sum()) - self.pmap.n_free, 1)
         return FloorTest(chi2_sum=chi2_sum, dof=dof, noise_dof=math.inf,
                          p_value=chi2_p_value(chi2_sum, dof))
@@ -421,20 +421,29 @@ def gnss_minimum(problem, x, source):
                    p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
 
 
-def gnss_candidate(problem, x, source):
+def axis_chi2_sum(sum_sq, sigma_axis):
+    """``sum |zeta - eta|^2 / (sigma_a^2 / 2)``: the axis residuals' squares
+    ``sum_sq`` over the variance of each of their two tangent components
+    (:meth:`GnssProblem.axis_floor_test`)."""
+    return sum_sq / (0.5 * max(sigma_axis, 1e-9) ** 2)
+
+
+def gnss_candidate(problem, x, source, sigma_axis=None):
     """A :class:`~workbench.fit.ambiguity.Candidate` of the ambiguity report at ``x``.
 
-    ``chi2``: for the axis objective ``J / (sigma^2 / 2)``, with ``sigma`` the
-    expected axis error of the fit (:attr:`GnssProblem.sigma_axis`) shared
-    by the two tangent components of each axis residual; for the visibility
-    objective the deviance ``J = -2 log L`` itself. The kept direction is
-    the antenna axis in the orbital frame at the log epochs (``antenna_axis_O``).
+    ``chi2``: for the axis objective :func:`axis_chi2_sum` of ``J`` with
+    ``sigma_axis``, the expected axis error of the best fit (default
+    :attr:`GnssProblem.sigma_axis`, that of the last noise-floor test); for
+    the visibility objective the deviance ``J = -2 log L`` itself. The kept
+    direction is the antenna axis in the orbital frame at the log epochs
+    (``antenna_axis_O``).
     """
     x = np.asarray(x, dtype=float)
+    sigma_axis = problem.sigma_axis if sigma_axis is None else sigma_axis
     zeta = problem.zeta(x[None, :])
     J = float(problem.objective(x[None, :])[0])
     if problem.objective_kind == "axis":
-        chi2 = J / max(problem.sigma_axis ** 2 / 2.0, 1e-300) if math.isfinite(problem.sigma_axis) else math.nan
+        chi2 = axis_chi2_sum(J, sigma_axis) if math.isfinite(sigma_axis) else math.nan
     else:
         chi2 = J
     q, w = problem.histories(x[None, :])
@@ -443,13 +452,17 @@ def gnss_candidate(problem, x, source):
                      values={n: v[n] for n in problem.pmap.free}, kept={"antenna_axis_O": zeta[0]})
 
 
-def gnss_ambiguities(problem, x, minima):
+def gnss_ambiguities(problem, x, minima, sigma_axis=None):
     """The ambiguity report of a method-G fit at ``x``: its exact twin
-    (:func:`axis_twin`, already among ``minima``) and the other distinct minima."""
-    best = gnss_candidate(problem, x, "best")
+    (:func:`axis_twin`, already among ``minima``) and the other distinct
+    minima, every chi-square with the expected axis error ``sigma_axis`` of
+    the fit at ``x`` (default :attr:`GnssProblem.sigma_axis`)."""
+    sigma_axis = problem.sigma_axis if sigma_axis is None else sigma_axis
+    best = gnss_candidate(problem, x, "best", sigma_axis)
     noise = ("expected axis error of the fit (parametric bootstrap), shared by two components per epoch"
              if problem.objective_kind == "axis" else "none: the deviance is -2 log L")
-    return ambiguity_report(best, [gnss_candidate(problem, m.x, m.source) for m in minima[1:]], noise=noise)
+    return ambiguity_report(best, [gnss_candidate(problem, m.x, m.source, sigma_axis) for m in minima[1:]],
+                            noise=noise)
 
 
 def axis_rotations(problem, x):
@@ -483,6 +496,9 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     # the covariance: GnssProblem.estimate_covariance (sandwich estimators)
     est = final_estimate(problem, search, cancel, gnss_minimum, "final polish")
     x, res, final = est.x, est.res, est.final
+    # the expected axis error of the final estimate (its noise-floor test set it;
+    # the twin's test below sets the problem's again)
+    sigma_axis = problem.sigma_axis
     twin_note = (" [exact twin: 180 deg about the antenna axis with the rates across it "
                  "reversed; no data on this axis can tell them apart]")
     minima = [final] + [m for m in search.minima[1:] if not _is_axis_twin(problem, final, m)]
@@ -490,7 +506,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     if xt is not None:
         minima.insert(1, gnss_minimum(problem, xt, "the best solution turned 180 deg about the antenna axis"
                                       + twin_note))
-    ambiguities = None if cancel.is_set() else gnss_ambiguities(problem, x, minima)
+    ambiguities = None if cancel.is_set() else gnss_ambiguities(problem, x, minima, sigma_axis)
     evaluations = problem.evaluations - ev0
     q, w = problem.histories(x[None, :])
     zeta = problem.zeta(x[None, :])[0]
@@ -515,7 +531,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
         message=message, problem=problem, ambiguities=ambiguities,
         floor_p=final.p, floor_dof=final.dof, floor_noise_dof=final.noise_dof,
         axis_model_O=antenna_axis_orbital(q[0], problem.axis_B), axis_fit=zeta,
-        axis_noise_rad=float(problem.sigma_axis), misclassified=problem.misclassified(x),
+        axis_noise_rad=float(sigma_axis), misclassified=problem.misclassified(x),
         sigma_method=problem.sigma_method)
 
 
