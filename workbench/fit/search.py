@@ -187,18 +187,27 @@ def progress_reporter(problem, t_start, ev0, on_generation, state):
     return report
 
 
+def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_each=True):
+    """The minima of the candidates ``cands`` (n, n_free), each polished
+    (``polish_each``, else only wrapped into the box) and labelled ``source``
+    plus its turn about ``axis_name``; until ``cancel`` is set."""
+    found = []
+    for i, c in enumerate(cands):
+        if cancel.is_set():
+            break
+        xs = polish(problem, c)[0] if polish_each else wrap_free(problem.pmap, c)
+        label = source + (f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
+        found.append(minimum(problem, xs, label))
+    return found
+
+
 def start_minima(problem, x, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name, source,
                  scan_stage):
     """A :class:`Search` from one start ``x`` instead of DE runs: ``x`` turned
     by ``rotations(x)`` about ``axis_name``, each candidate polished (as after a
     DE run of :func:`search_minima`), the distinct minima kept."""
     report = progress_reporter(problem, t_start, ev0, on_generation, {"restart": 0, "generations": 0})
-    found = []
-    for i, c in enumerate(rotations(x)):
-        if cancel.is_set():
-            break
-        label = source + (f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
-        found.append(minimum(problem, polish(problem, c)[0], label))
+    found = turned_minima(problem, rotations(x), minimum, cancel, source, axis_name)
     if not found:
         found.append(minimum(problem, wrap_free(problem.pmap, x), source))
     minima: list = []
@@ -245,14 +254,8 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
             message = "cancelled: the best solution so far is reported"
             break
         cands = np.atleast_2d(run.x) if published else rotations(run.x)
-        found = []
-        for i, c in enumerate(cands):
-            if cancel.is_set():
-                break
-            xs = polish(problem, c)[0] if de.polish or not published else wrap_free(pmap, c)
-            label = f"de seed {de.seed + k}" + (
-                f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
-            found.append(minimum(problem, xs, label))
+        found = turned_minima(problem, cands, minimum, cancel, f"de seed {de.seed + k}", axis_name,
+                              polish_each=de.polish or not published)
         if not found:       # cancelled before the first polish
             found.append(minimum(problem, wrap_free(pmap, run.x), f"de seed {de.seed + k}"))
         _merge(minima, found)
