@@ -63,10 +63,10 @@ def test_gnss_twin_of_the_truth_has_the_same_J():
     case = load_case(GNSS_DEMO)
     pr = build_gnss_problem(case)
     x = pr.pmap.vector(case.truth)
-    pr.axis_chi2(x)
+    sigma_axis = pr.expected_axis_error(x)
     xt = axis_twin(pr, x)
     twin = Minimum(x=xt, J=0.0, J_raw=0.0, chi2=0.0, q0=initial_quaternion(pr.pmap, xt), source="twin")
-    rep = gnss_ambiguities(pr, x, [None, twin])
+    rep = gnss_ambiguities(pr, x, [None, twin], sigma_axis)
     assert [p["source"] for p in rep["partners"]] == ["twin"]
     p = rep["partners"][0]
     J = float(pr.objective(x[None])[0])
@@ -126,12 +126,12 @@ def test_gnss_antenna_off_the_principal_axes_has_no_twin():
     log = GnssLog(t_s=sim.t_s, tracked=sim.tracked, epoch=sim.epoch, source="simulated")
     pr = build_gnss_problem(case, log)
     x = pr.pmap.vector(case.truth)
-    pr.axis_chi2(x)                     # sets the expected axis error the chi-square uses
+    sigma_axis = pr.expected_axis_error(x)      # the expected axis error the chi-square uses
     qt = quaternion_multiply(initial_quaternion(pr.pmap, x), quaternion_about_axis(axis, math.pi))
     xt = attitude_to_params(pr.pmap, x, qt)
     for n in ("wx", "wz"):
         xt[pr.pmap.free.index(n)] *= -1
-    best, turned = gnss_candidate(pr, x, "truth"), gnss_candidate(pr, xt, "turned")
+    best, turned = gnss_candidate(pr, x, "truth", sigma_axis), gnss_candidate(pr, xt, "turned", sigma_axis)
     assert turned.chi2 - best.chi2 > 10 * delta_chi2_threshold()
     assert ambiguity_report(best, [turned])["partners"] == []
 

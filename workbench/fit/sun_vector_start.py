@@ -108,8 +108,6 @@ class SunSeries:
     albedo : float
         The albedo A the correction used (estimated from the unlit panels
         when A is free).
-    n_lit_samples : int
-        Sunlit samples, with or without an estimate.
     """
 
     t: np.ndarray
@@ -118,7 +116,6 @@ class SunSeries:
     cov: np.ndarray
     whiten: np.ndarray
     albedo: float
-    n_lit_samples: int
 
     @property
     def n(self):
@@ -181,8 +178,7 @@ def sun_vector_series(problem, rounds=ALBEDO_ROUNDS):
         sun_B, cov, valid, lit = sun_vectors(y, normals, imax, sigma, s.illum, alb, var)
     i = np.flatnonzero(valid)
     whiten = tangent_whitening(sun_B[i], cov[i]) if len(i) else np.zeros((0, 2, 3))
-    return SunSeries(t=np.asarray(s.t)[i], index=i, sun_B=sun_B[i], cov=cov[i], whiten=whiten, albedo=A,
-                     n_lit_samples=int(np.sum(np.asarray(s.illum) >= 0.5)))
+    return SunSeries(t=np.asarray(s.t)[i], index=i, sun_B=sun_B[i], cov=cov[i], whiten=whiten, albedo=A)
 
 
 def _rate_box(pmap):

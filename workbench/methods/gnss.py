@@ -241,11 +241,6 @@ class GnssProblem:
             sq.append(np.sum((est[ok] - zeta[ok]) ** 2, axis=1))
         return float(math.sqrt(np.mean(np.concatenate(sq))))
 
-    def axis_chi2(self, x):
-        """Axis residual of ``x`` over its expected size: the reduced chi-square of
-        :meth:`axis_floor_test` (about 1 at the true minimum)."""
-        return self.axis_floor_test(x).reduced
-
     def axis_floor_test(self, x):
         """The noise-floor test of method G at ``x``
         (:class:`workbench.fit.noise_floor.FloorTest`).
