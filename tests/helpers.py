@@ -186,3 +186,24 @@ def set_fit_widgets(app, de, arc):
         widgets[k].value = v
     app.w_duration.value = arc["duration_s"]
     app.w_step.value = arc["step_s"]
+
+
+#: The method-S sample case (data/aist-like/case.toml).
+SAMPLE_CASE = ROOT / "data" / "aist-like" / "case.toml"
+
+
+def short_sample_case(tmp_path, population, max_generations, extra_de=""):
+    """The sample case with a small DE of one run written to ``tmp_path / "case.toml"``
+    (its telemetry file named by absolute path); returns the path. ``extra_de``:
+    more ``[de]`` lines, e.g. ``"min_generations = 0"``."""
+    text = SAMPLE_CASE.read_text()
+    edits = [("population = 140", f"population = {population}"),
+             ("max_generations = 2000", f"max_generations = {max_generations}\nrestarts = 1"
+                                        + (f"\n{extra_de}" if extra_de else "")),
+             ('file = "telemetry.csv"', f'file = "{SAMPLE_CASE.parent / "telemetry.csv"}"')]
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    return p

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import short_sample_case
 
 from workbench.fit.noise_floor import (
     ACCEPT_P,
@@ -212,12 +213,8 @@ def test_a_saved_result_without_the_p_value_is_restored(tmp_path):
     from workbench.io.case import load_case
     from workbench.methods import reconstruct
     from workbench.methods.restore import restore_result
-    text = SAMPLE.read_text().replace("population = 140", "population = 12") \
-        .replace("max_generations = 2000", "max_generations = 2\nrestarts = 1\nmin_generations = 0") \
-        .replace('file = "telemetry.csv"', f'file = "{SAMPLE.parent / "telemetry.csv"}"')
-    p = tmp_path / "case.toml"
-    p.write_text(text)
-    case = load_case(p)
+    case = load_case(short_sample_case(tmp_path, population=12, max_generations=2,
+                                       extra_de="min_generations = 0"))
     doc = reconstruct(case).to_json()
     assert 0.0 <= doc["noise_floor_p"] <= 1.0 and doc["noise_floor_dof"] > 0
     r = restore_result(case, None, json.loads(json.dumps(doc)))

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import short_sample_case
 
 from workbench.core.frames import attitude_matrix, quaternion_from_euler, rotate
 from workbench.fit.noise_floor import ACCEPT_P
@@ -197,11 +198,7 @@ def test_bad_telemetry_exits_2_with_one_line(tmp_path, kind, needles):
 
 def test_cli_reconstruct_writes_result_and_offline_report(tmp_path):
     # a deliberately short fit: the point is the command's outputs
-    text = SAMPLE.read_text().replace("population = 140", "population = 20") \
-        .replace("max_generations = 2000", "max_generations = 10\nrestarts = 1") \
-        .replace('file = "telemetry.csv"', f'file = "{GOOD}"')
-    p = tmp_path / "case.toml"
-    p.write_text(text)
+    p = short_sample_case(tmp_path, population=20, max_generations=10)
     r = run_cli("reconstruct", p, "--out", tmp_path / "r.json", "--report", tmp_path / "r.html",
                 "--quiet")
     # ten generations do not reach the noise floor: exit status 3, the outputs still written
