@@ -165,7 +165,6 @@ def illuminated_fraction(r_eci: ArrayLike, sun_eci: ArrayLike, model: str = "con
     return np.clip(frac, 0.0, 1.0)
 
 
-
 #: Half-width (m) of the band of Earth radii over which the shadow edge is
 #: uncertain (:func:`shadow_edge`). The limb that casts the shadow lies between
 #: the polar and the equatorial radius (6357 to 6378 km, -14 to +7 km from the
@@ -211,6 +210,7 @@ def shadow_edge(r_eci: ArrayLike, sun_eci: ArrayLike, model: str = "conical",
     lit = illuminated_fraction(r_eci, sun_eci, model=model, radius_m=radius_m - band_m)
     dark = illuminated_fraction(r_eci, sun_eci, model=model, radius_m=radius_m + band_m)
     return np.asarray(lit - dark > 1e-12)
+
 
 # ---------------------------------------------------------------------------
 # Geodetic position and the geomagnetic field
