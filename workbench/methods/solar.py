@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,7 @@ from workbench.core.arc import arc_grid, prepare_arc
 from workbench.core.environment import SHADOW_RADIUS_BAND_M, check_arc_epoch, shadow_edge
 from workbench.core.errors import InputError
 from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia, model_currents
-from workbench.core.frames import attitude_matrix, euler_from_quaternion, quaternion_distance, wrap_angle
+from workbench.core.frames import attitude_matrix, euler_from_quaternion, quaternion_distance, rotate, wrap_angle
 from workbench.core.sensors import panel_currents_batch
 from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import initial_quaternion, rotations_about
@@ -128,6 +128,9 @@ class Problem:
     evaluations: int = 0
     edge: np.ndarray | None = None
     outliers: np.ndarray | None = None
+    #: the raw-sample geometry with the Lambertian albedo terms (:meth:`omitted_currents`),
+    #: prepared on first use; not copied by ``dataclasses.replace``
+    lambert_samples: object = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n_points(self):
@@ -201,7 +204,7 @@ class Problem:
     def sample_sun_B(self, X):
         """Model Sun directions in body axes (S, m, 3) at the raw sample times."""
         qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(X)))
-        return np.einsum("smij,mj->smi", attitude_matrix(qs), self.samples.sun_O)
+        return rotate(attitude_matrix(qs), self.samples.sun_O)
 
     def raw_currents(self, X):
         """Model currents (S, m, k) at the raw sample times."""
@@ -214,10 +217,10 @@ class Problem:
     def omitted_currents(self, x):
         """The Lambertian albedo current (m, k) at ``x`` that a fit without albedo leaves
         out, with A = :attr:`omitted_albedo` (``docs/design.md``, section 9)."""
-        if getattr(self, "_lambert_samples", None) is None:
-            self._lambert_samples = prepare_arc(self.case, epoch=self.samples.epoch, t=self.samples.t,
-                                                albedo_model="lambert")
-        s = self._lambert_samples
+        if self.lambert_samples is None:
+            self.lambert_samples = prepare_arc(self.case, epoch=self.samples.epoch, t=self.samples.t,
+                                               albedo_model="lambert")
+        s = self.lambert_samples
         qs = self._sample_attitudes(self.pmap.full(np.atleast_2d(x)))
         args = (qs, s.sun_O, s.illum, self.case.panels, self.case.imax_a)
         lit = panel_currents_batch(*args, np.array([self.omitted_albedo]), s.albedo_model, s.albedo_terms)
@@ -287,16 +290,15 @@ class Problem:
         n_k = np.isfinite(residuals).sum(axis=0)
         return np.where(fill, [von_neumann_dof(n) for n in n_k], nu)
 
-    def floor_test(self, residuals, x=None, use=None):
+    def floor_test(self, residuals, use=None, model_sigma=None):
         """The noise-floor test (:func:`workbench.fit.noise_floor.channel_floor_test`)
         of raw residuals (m, k) where ``use`` (default :attr:`use`): the
         channels' noise and its degrees of freedom, and, for a fit without
-        albedo at ``x``, the model error (:meth:`model_error_sigma`)."""
+        albedo, its model-error sigma ``model_sigma`` (k,) (:meth:`model_error_sigma`)."""
         use = self.use if use is None else use
         r = np.where(use, residuals, np.nan)
-        b = self.model_error_sigma(x, use) if x is not None else None
         return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
-                                  self.effective_noise_dof(r), b)
+                                  self.effective_noise_dof(r), model_sigma)
 
     def find_outliers(self, residuals):
         """The outlier test (:func:`workbench.fit.outliers.find_outliers`) on raw
@@ -609,11 +611,14 @@ def solar_minimum(problem, x, source):
     J_raw = float(np.sum(np.where(problem.use, r, 0.0) ** 2))
     # the objective is J_raw itself when DE fits the raw samples
     J = J_raw if problem.fit_on == "raw" else float(problem.objective(x[None, :])[0])
-    # the noise-floor test without the residuals the outlier test leaves out here
-    use = problem.tested & ~problem.find_outliers(r).mask
-    test = problem.floor_test(r, x, use=use)
+    # the noise-floor test without the outlying residuals: the set the fit is
+    # polished without once there is one (:func:`find_sample_outliers`), else
+    # those the outlier test leaves out here (a search minimum)
+    use = problem.use if problem.outliers is not None else problem.tested & ~problem.find_outliers(r).mask
+    model_error = problem.model_error_sigma(x, use)
+    test = problem.floor_test(r, use=use, model_sigma=model_error)
     return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=test.reduced, q0=q0, source=source,
-                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof)
+                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof, model_error_sigma=model_error)
 
 
 #: Rounds of the outlier test and re-polish at the end of a fit (the set left
@@ -633,25 +638,23 @@ def find_sample_outliers(problem, search, est, cancel):
     -------
     est : workbench.fit.search.Estimate
     outliers : workbench.fit.outliers.Outliers
-        The test at the returned estimate.
+        The test whose set the returned estimate was polished without: the
+        test at it once the set settled, else the test that chose the set.
     """
     def test_at(x):
         return problem.find_outliers(problem.raw_currents(x[None, :])[0] - problem.y_raw)
 
     # the estimate so far was polished on every tested residual
     problem.outliers = np.zeros(problem.y_raw.shape, dtype=bool)
-    test = test_at(est.x)
+    test = applied = test_at(est.x)
     for _ in range(OUTLIER_ROUNDS):
         if np.array_equal(test.mask, problem.outliers):
-            break
-        problem.outliers = test.mask
+            return est, test
+        problem.outliers, applied = test.mask, test
         est = final_estimate(problem, search, cancel, solar_minimum, "polish without outliers", on="raw",
                              label="")
         test = test_at(est.x)
-    if not np.array_equal(test.mask, problem.outliers):
-        # not settled: report the set the estimate was polished without
-        test = replace(test, mask=problem.outliers)
-    return est, test
+    return est, test if np.array_equal(test.mask, problem.outliers) else applied
 
 
 def robust_note(problem, outliers):
@@ -682,7 +685,7 @@ def solar_candidate(problem, x, source, sigma):
     r = np.where(problem.use, problem.raw_currents(x[None, :])[0] - problem.y_raw, np.nan)
     q, w = problem.histories(x[None, :])
     lit = problem.arc.illum > 0.5
-    sun_B = np.einsum("nij,nj->ni", attitude_matrix(q[0][lit]), problem.arc.sun_O[lit])
+    sun_B = rotate(attitude_matrix(q[0][lit]), problem.arc.sun_O[lit])
     v = problem.pmap.values(x)
     return Candidate(source=source, chi2=float(np.nansum((r / sigma[None, :]) ** 2)), J=float(np.nansum(r * r)),
                      q0=q[0, 0], omega0_B=w[0, 0], values={n: v[n] for n in problem.pmap.free},
@@ -809,7 +812,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     floor = final.at_floor
     model_raw = problem.raw_currents(x[None, :])[0]
     model_grid = problem.grid_currents(x[None, :])[0]
-    model_error = problem.model_error_sigma(x)
+    # the final minimum's test was taken over problem.use, as the statistics here
+    model_error = final.model_error_sigma
     ambiguities = None if cancel.is_set() else solar_ambiguities(problem, x, search.minima,
                                                                   model_raw - problem.y_raw, model_error)
     test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
