@@ -143,9 +143,10 @@ def _floor_test(d):
     return p, int(dof or 0), nu
 
 
-def _minima(d, pmap, x, J, chi2):
-    """The saved estimate first, then the other distinct minima the fit reported."""
-    p, dof, nu = _floor_test(d)
+def _minima(d, pmap, x, J, chi2, floor_test):
+    """The saved estimate first (with its noise-floor test, :func:`_floor_test`), then the
+    other distinct minima the fit reported."""
+    p, dof, nu = floor_test
     out = [Minimum(x=x, J=J, J_raw=J, chi2=chi2, q0=initial_quaternion(pmap, x), source="the saved estimate",
                    p=p, dof=dof, noise_dof=nu)]
     for i, m in enumerate(d.listing("minima")):
@@ -175,14 +176,14 @@ def _common(d, problem):
     pmap = problem.pmap
     x, sigma = _estimate(d, pmap)
     J, chi2 = d.number("J"), d.number("chi2_reduced")
-    p, dof, nu = _floor_test(d)
+    p, dof, nu = floor_test = _floor_test(d)
     q, w = problem.histories(x[None, :])
     return x, dict(
         case=problem.case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=sigma,
         correlation=_correlation(d, pmap.n_free), J=J, n_points=d.integer("n_points"),
         sigma_fit=d.number("sigma_fit"), chi2=chi2, floor_reached=d.flag("noise_floor_reached"),
         generations=d.integer("generations"), evaluations=d.integer("evaluations"),
-        wall_s=d.number("wall_s"), history=_history(d), minima=_minima(d, pmap, x, J, chi2),
+        wall_s=d.number("wall_s"), history=_history(d), minima=_minima(d, pmap, x, J, chi2, floor_test),
         t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=d.flag("cancelled"), message=d.text("message"),
         problem=problem, floor_p=p, floor_dof=dof, floor_noise_dof=nu, ambiguities=_ambiguities(d))
 
