@@ -209,6 +209,11 @@ def _outliers(d, problem):
 
 def _restore_solar(case, telemetry, d):
     problem = build_solar_problem(case, telemetry)
+    if d.doc.get("shadow_edge") is None:
+        # a fit without the shadow-edge weighting (saved before it, or by a problem
+        # without an edge) used every sample: restored as it ran, so that no
+        # shadow_edge block it never used is written again
+        problem.edge = None
     outliers = _outliers(d, problem)
     x, common = _common(d, problem)
     noise = [d.number("noise_sigma_a", v) for v in d.listing("noise_sigma_a")]

@@ -1,0 +1,52 @@
+"""A saved method-S result shown again (workbench.methods.restore) is the fit that was saved.
+
+The truth is the saved result JSON itself, the record of what its fit used:
+a result saved with its shadow-edge samples gives back that block; one
+saved without it (a result of the workbench before the shadow-edge
+weighting) used every sample, so restored it has no edge and writes none.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench.io.case import load_case
+from workbench.methods import reconstruct
+from workbench.methods.restore import restore_result
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data" / "aist-like" / "case.toml"
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    """The sample case (its shadow has two edge samples) fitted by a 2-generation DE, and its JSON."""
+    text = SAMPLE.read_text().replace("population = 140", "population = 12") \
+        .replace("max_generations = 2000", "max_generations = 2\nrestarts = 1\nmin_generations = 0") \
+        .replace('file = "telemetry.csv"', f'file = "{SAMPLE.parent / "telemetry.csv"}"')
+    p = tmp_path_factory.mktemp("restore") / "case.toml"
+    p.write_text(text)
+    case = load_case(p)
+    return case, json.loads(json.dumps(reconstruct(case).to_json()))
+
+
+def test_a_result_saved_with_its_shadow_edge_gives_it_back(saved):
+    case, doc = saved
+    assert len(doc["shadow_edge"]["t_s"]) == 2
+    back = restore_result(case, None, doc)
+    assert back.to_json()["shadow_edge"] == doc["shadow_edge"]
+    assert back.problem.n_raw == doc["n_points"]
+
+
+def test_a_result_saved_before_the_shadow_edge_writes_no_edge_it_never_used(saved):
+    case, doc = saved
+    old = {k: v for k, v in doc.items() if k != "shadow_edge"}
+    back = restore_result(case, None, old)
+    pr = back.problem
+    assert pr.edge is None
+    assert pr.n_raw == int(np.isfinite(pr.y_raw).sum())          # every sample, as that fit used
+    again = back.to_json()
+    assert again["shadow_edge"] is None
+    # and saved again, it is shown again the same way
+    assert restore_result(case, None, json.loads(json.dumps(again))).problem.edge is None
