@@ -48,23 +48,23 @@ def _part_name(number):
     return f"part-{number:08d}.parquet"
 
 
-def _table(rows, meta, through=None):
-    """The rows (a DataFrame or a list of dicts) as an Arrow table carrying the campaign metadata."""
-    import pandas as pd
-    import pyarrow as pa  # heavy: only reading or writing a campaign file needs it
-    if isinstance(rows, pd.DataFrame) or not rows:
-        df = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(rows)
-        table = pa.Table.from_pandas(df, preserve_index=False)
-    else:
-        # a batch of dicts straight to columns (a DataFrame first costs more than the write):
-        # every key of any row, in the order met, None where a row lacks it; NaN is null, as
-        # from_pandas makes it
-        names = list(dict.fromkeys(k for r in rows for k in r))
-        table = pa.table({k: pa.array([r.get(k) for r in rows], from_pandas=True) for k in names})
+def _with_meta(table, meta, through=None):
+    """``table`` carrying the campaign metadata (and, for the compacted file, the last part it holds)."""
     extra = {META_KEY: json.dumps(meta).encode()}
     if through is not None:
         extra[THROUGH_KEY] = str(int(through)).encode()
     return table.replace_schema_metadata({**(table.schema.metadata or {}), **extra})
+
+
+def _batch_table(rows):
+    """A batch of rows (dicts) straight to an Arrow table (a DataFrame first costs more than the write).
+
+    Every key of any row, in the order met, None where a row lacks it; NaN
+    is null, as ``from_pandas`` makes it.
+    """
+    import pyarrow as pa  # heavy: only reading or writing a campaign file needs it
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    return pa.table({k: pa.array([r.get(k) for r in rows], from_pandas=True) for k in names})
 
 
 def _sorted(table):
@@ -149,6 +149,9 @@ def _through(path):
 def _read_table(path):
     """Every row of the campaign ``path`` as one Arrow table: (table, meta, last part number).
 
+    The rows are sorted by run, then variant, and a (run, variant) pair
+    twice is an InputError (:func:`_check_unique`).
+
     The parts are listed before the file is read: a part the file does not
     hold is either listed or was written after the listing (the parts are
     numbered in the order written); a listed part that a compaction removed
@@ -176,13 +179,18 @@ def _read_table(path):
             whole = pa.concat_tables(tables, promote_options="permissive")
         except (pa.ArrowInvalid, pa.ArrowTypeError) as e:
             raise InputError(f"its parts do not agree on the columns' types ({e})", str(path)) from None
+        whole = _sorted(whole)
+        _check_unique(whole, path)
         return whole, meta, last
     raise InputError(f"changed under the reader {_READ_ATTEMPTS} times in a row (parts compacted "
                      "while being read)", str(path))
 
 
-def _check_unique(df, path):
+def _check_unique(table, path):
     """A (run, variant) pair twice is an error: the writers never write one twice, so none is dropped."""
+    if not {"run", "variant"} <= set(table.column_names):
+        return
+    df = table.select(["run", "variant"]).to_pandas()
     dup = df.duplicated(["run", "variant"])
     if dup.any():
         row = df[dup].iloc[0]
@@ -206,9 +214,10 @@ def write_results(rows, path, meta):
         except InputError:
             pass            # not a campaign file: replaced all the same
     import pandas as pd
+    import pyarrow as pa  # heavy: only reading or writing a campaign file needs it
     # through pandas, as the rows of a whole campaign always were
-    table = _sorted(_table(rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(rows), meta, through))
-    _write(table, path)
+    df = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(rows)
+    _write(_sorted(_with_meta(pa.Table.from_pandas(df, preserve_index=False), meta, through)), path)
     _remove_parts(path, through)
 
 
@@ -254,9 +263,6 @@ def read_results(path):
     missing = {"run", "variant"} - set(df.columns)
     if missing:
         raise InputError(f"no column {sorted(missing)[0]!r}", str(path))
-    if len(df):
-        df = df.sort_values(["run", "variant"], kind="stable").reset_index(drop=True)
-    _check_unique(df, path)
     return df, meta
 
 
@@ -305,7 +311,7 @@ class CampaignWriter:
             raise ValueError(f"run {pair[0]} variant {pair[1]!r} is in the campaign {self.path} already")
         self.folder.mkdir(exist_ok=True)
         part = self.folder / _part_name(self._next)
-        _write(_table(rows, self.meta), part)
+        _write(_with_meta(_batch_table(rows), self.meta), part)
         self._next += 1
         self._pairs.update(new)
         return part
@@ -318,12 +324,7 @@ class CampaignWriter:
         left behind are numbered at most the file's last part and ignored.
         """
         table, _, last = _read_table(self.path)
-        if {"run", "variant"} <= set(table.column_names):
-            _check_unique(table.select(["run", "variant"]).to_pandas(), self.path)
-        table = _sorted(table.replace_schema_metadata({
-            **(table.schema.metadata or {}), META_KEY: json.dumps(self.meta).encode(),
-            THROUGH_KEY: str(int(last)).encode()}))
-        _write(table, self.path)
+        _write(_with_meta(table, self.meta, last), self.path)
         _remove_parts(self.path, last)
 
 
