@@ -143,6 +143,19 @@ def solar_draw(args):
             for j, n in enumerate(pr.pmap.free)]
 
 
+def _by_parameter(rows):
+    """Each parameter's rows in turn: (name, its rows, estimate - truth in SI, the SI factor of its unit)."""
+    for n in dict.fromkeys(r["parameter"] for r in rows):
+        pr = [r for r in rows if r["parameter"] == n]
+        yield n, pr, np.array([r["error_si"] for r in pr]), PARAMETERS[n].to_si
+
+
+def _error_cells(n, e, f):
+    """The first cells of a parameter's table row: name, unit, RMS error, bias / std."""
+    return (f"| {n} | {PARAMETERS[n].unit} | {math.sqrt(np.mean(e ** 2)) / f:.4g} | "
+            f"{np.mean(e) / np.std(e, ddof=1):+.2f} | ")
+
+
 def solar_summary(rows, draws, seed, wall, command):
     """The summary (markdown) of the method-S rows."""
     took = f", {wall / 60:.1f} min on 2 processes" if math.isfinite(wall) else ""
@@ -179,16 +192,12 @@ def solar_summary(rows, draws, seed, wall, command):
              "| parameter | unit | RMS error | bias / std | rms sigma | std / rms sigma | "
              "RMS / median sigma | std / rms sigma, given noise |",
              "|---|---|---|---|---|---|---|---|"]
-    for n in dict.fromkeys(r["parameter"] for r in rows):
-        pr = [r for r in rows if r["parameter"] == n]
-        e = np.array([r["error_si"] for r in pr])
-        f = PARAMETERS[n].to_si
+    for n, pr, e, f in _by_parameter(rows):
         sig = np.array([r["sigma"] for r in pr])
         cells = [ratio_interval(e, sig, about_truth=False, sigma_stat="rms"),
                  ratio_interval(e, sig, about_truth=True),
                  ratio_interval(e, np.array([r["sigma_given"] for r in pr]), about_truth=False, sigma_stat="rms")]
-        lines.append(f"| {n} | {PARAMETERS[n].unit} | {math.sqrt(np.mean(e ** 2)) / f:.4g} | "
-                     f"{np.mean(e) / np.std(e, ddof=1):+.2f} | {math.sqrt(np.mean(sig ** 2)) / f:.4g} | "
+        lines.append(_error_cells(n, e, f) + f"{math.sqrt(np.mean(sig ** 2)) / f:.4g} | "
                      + " | ".join(f"{r:.2f} [{lo:.2f}, {hi:.2f}]" for r, lo, hi in cells) + " |")
     lines.append("")
     return "\n".join(lines)
@@ -324,10 +333,7 @@ def gnss_summary(rows, draws, seed, wall, command):
                   "| parameter | unit | RMS error | bias / std | median sigma | RMS / sigma, reported "
                   "| std / sigma, reported | RMS / sigma, before | RMS / sigma, iid 2 dof |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        for n in dict.fromkeys(r["parameter"] for r in sub):
-            pr = [r for r in sub if r["parameter"] == n]
-            e = np.array([r["error_si"] for r in pr])
-            f = PARAMETERS[n].to_si
+        for n, pr, e, f in _by_parameter(sub):
             cells = []
             for k, about in (("sigma", True), ("sigma", False), ("sigma_before", True), ("sigma_iid_2dof", True)):
                 s = np.array([r[k] for r in pr])
@@ -336,9 +342,8 @@ def gnss_summary(rows, draws, seed, wall, command):
                     cells.append(f"{r_:.2f} [{lo:.2f}, {hi:.2f}]")
                 else:
                     cells.append("")
-            lines.append(f"| {n} | {PARAMETERS[n].unit} | {math.sqrt(np.mean(e ** 2)) / f:.4g} | "
-                         f"{np.mean(e) / np.std(e, ddof=1):+.2f} | "
-                         f"{np.median([r['sigma'] for r in pr]) / f:.4g} | " + " | ".join(cells) + " |")
+            lines.append(_error_cells(n, e, f) + f"{np.median([r['sigma'] for r in pr]) / f:.4g} | "
+                         + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
