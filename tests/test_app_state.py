@@ -325,13 +325,18 @@ def test_an_exception_in_a_run_is_shown_and_the_session_recovers(telemetry_bytes
     assert app.session.wait(180) and app.session.status == "done"
 
 
-def test_two_sessions_run_at_once_without_sharing_state(telemetry_bytes):
-    a = FitSession()
-    b = FitSession()
+def _two_sessions(telemetry_bytes, **de):
+    """Two sessions of the bundled case on the short telemetry, fast settings, seeds 5 and 6."""
+    a, b = FitSession(), FitSession()
     for s, seed in ((a, 5), (b, 6)):
         s.load_bundled("aist-like")
         s.load_telemetry(telemetry_bytes, "short.csv")
-        _fast_settings(s, seed=seed)
+        _fast_settings(s, seed=seed, **de)
+    return a, b
+
+
+def test_two_sessions_run_at_once_without_sharing_state(telemetry_bytes):
+    a, b = _two_sessions(telemetry_bytes)
     a.start()
     b.start()
     assert a.running and b.running
@@ -356,12 +361,7 @@ def _generations_seen(s, deadline_s=120):
 def test_stopping_one_session_leaves_the_other_running_to_its_own_stop(telemetry_bytes):
     # neither run can end by itself (tolerance 0, no collapse test, 100 000
     # generations): the order of the checks is set by Stop, not by timing
-    a = FitSession()
-    b = FitSession()
-    for s, seed in ((a, 5), (b, 6)):
-        s.load_bundled("aist-like")
-        s.load_telemetry(telemetry_bytes, "short.csv")
-        _fast_settings(s, seed=seed, max_generations=100_000)
+    a, b = _two_sessions(telemetry_bytes, max_generations=100_000)
     a.start()
     b.start()
     g_a, g_b = _generations_seen(a), _generations_seen(b)

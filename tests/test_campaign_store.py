@@ -53,6 +53,16 @@ def _rows(runs, seed=3):
     return out
 
 
+def _campaign(tmp_path, *runs):
+    """A new campaign ``c.parquet`` and its writer, each of ``runs`` appended as its own part."""
+    out = tmp_path / "c.parquet"
+    write_results([], out, META)
+    w = CampaignWriter(out, META)
+    for k in runs:
+        w.append(_rows([k]))
+    return out, w
+
+
 def test_rows_in_parts_then_compacted_equal_the_rows_written_at_once(tmp_path):
     rows = _rows([7, 2, 9, 0, 5, 1, 8, 3, 6, 4])       # finished out of order, as runs do
     ref = tmp_path / "once.parquet"
@@ -91,9 +101,7 @@ def test_a_pair_held_is_refused_and_a_duplicate_part_is_an_error(tmp_path):
 
 
 def test_a_foreign_file_in_the_parts_folder_is_one_line_naming_it(tmp_path, capsys):
-    out = tmp_path / "c.parquet"
-    write_results([], out, META)
-    CampaignWriter(out, META).append(_rows([0]))
+    out, _ = _campaign(tmp_path, 0)
     (parts_folder(out) / "notes.txt").write_text("mine")
     with pytest.raises(InputError, match="foreign file") as e:
         read_results(out)
@@ -108,9 +116,7 @@ def test_a_reader_during_writing_never_sees_a_half_written_part(tmp_path, monkey
     # or beside the campaign file) and reads the campaign there: the read is
     # exactly the rows written before that write
     import pyarrow.parquet as pq
-    out = tmp_path / "c.parquet"
-    write_results([], out, META)
-    w = CampaignWriter(out, META)
+    out, w = _campaign(tmp_path)
     real = pq.write_table
     seen = []
 
@@ -136,11 +142,7 @@ def test_a_reader_during_writing_never_sees_a_half_written_part(tmp_path, monkey
 
 
 def test_a_compaction_killed_after_its_swap_leaves_parts_read_once(tmp_path, monkeypatch):
-    out = tmp_path / "c.parquet"
-    write_results([], out, META)
-    w = CampaignWriter(out, META)
-    w.append(_rows([0]))
-    w.append(_rows([1]))
+    out, w = _campaign(tmp_path, 0, 1)
 
     def killed(path, through):
         raise KeyboardInterrupt          # after os.replace, before the parts are removed
@@ -218,11 +220,7 @@ def test_a_campaign_killed_between_parts_resumes_without_loss_or_duplicate(quick
 def test_a_read_overtaken_by_a_compaction_reads_again_and_loses_nothing(tmp_path, monkeypatch):
     # the compaction runs after the reader read the file, before it reads the
     # parts it listed: those are gone, so it must read again (the new file)
-    out = tmp_path / "c.parquet"
-    write_results([], out, META)
-    w = CampaignWriter(out, META)
-    w.append(_rows([0]))
-    w.append(_rows([1]))
+    out, w = _campaign(tmp_path, 0, 1)
     real = store_mod._read_parquet
     compacted = []
 
