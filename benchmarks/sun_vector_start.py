@@ -23,6 +23,7 @@ Run: ``.venv/bin/python benchmarks/sun_vector_start.py [--out DIR] [--truths N]`
 import argparse
 import dataclasses
 import json
+import math
 import os
 import platform
 import sys
@@ -31,8 +32,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-import math  # noqa: E402
 
 import numpy as np  # noqa: E402
 
