@@ -99,7 +99,7 @@ class CampaignSession(BackgroundJob):
         super().__init__()
         self._lock = threading.Lock()
         self.client = None          # a distributed.Client to use instead of a new cluster (tests)
-        self.out = None             # this campaign's file (the engine rewrites it after each run)
+        self.out = None             # this campaign's file (the engine appends its finished runs as parts)
         self._results = None
         self._meta: dict = {}
         self._started = False
