@@ -299,14 +299,14 @@ def format_result(result):
         rows.append(f"noise-floor test: reduced chi-square {result.chi2:.3f}, {test} "
                     f"(at the floor when p >= {ACCEPT_P:g}): {'reached' if result.floor_reached else 'NOT reached'}")
     rows.append(f"{result.generations} generations, {result.evaluations} evaluations, {result.wall_s:.1f} s")
-    if getattr(result, "search_path", None) is not None and method.letter == "S":
+    if method.letter == "S":
         rows.append(f"search path: {result.search_path}")
     if len(result.minima) > 1:
         m = result.minima[1]
         unit = f" {method.J_unit}" if method.J_unit else ""
         p = f", p = {m.p:.2g}" if math.isfinite(m.p) else ""
         rows.append(f"runner-up minimum: J = {m.J_raw:.6g}{unit} (reduced chi-square {m.chi2:.2f}{p}), {m.source}")
-    rows.extend(ambiguity_rows(getattr(result, "ambiguities", None)))
+    rows.extend(ambiguity_rows(result.ambiguities))
     rows.append(result.message)
     return "\n".join(rows)
 

@@ -417,7 +417,7 @@ def ambiguity_html(result):
     """The solutions the data cannot tell apart from the fit ("" when none): a line
     "Another solution fits as well: ..." and a short table of the partners
     (``ambiguities`` of the result JSON, ``docs/formats.md``)."""
-    report = getattr(result, "ambiguities", None)
+    report = result.ambiguities
     line = ambiguity_line(report)
     if not line:
         return ""
@@ -450,8 +450,7 @@ def _gnss_quality_html(result, status):
 
 def _test_words(result):
     """``", p = 0.42 at 394 dof"`` of the noise-floor test ("" when the result has none)."""
-    test = describe(getattr(result, "floor_p", math.nan), getattr(result, "floor_dof", 0),
-                    getattr(result, "floor_noise_dof", math.inf))
+    test = describe(result.floor_p, result.floor_dof, result.floor_noise_dof)
     return f", {test}" if test else ""
 
 
