@@ -96,14 +96,18 @@ def stand_in_run(case, run, rng):
     return rows
 
 
+def median_p90(costs):
+    """The median and the 90th percentile of ``costs``."""
+    return float(np.median(costs)), float(np.percentile(costs, 90))
+
+
 def at_marks(counts, costs, marks, window):
     """{mark: (median, p90) of the last ``window`` costs up to ``mark`` rows} for the marks reached."""
     out = {}
     for m in marks:
         i = int(np.searchsorted(counts, m, side="right"))
         if i and counts[i - 1] == m:
-            c = costs[max(0, i - window):i]
-            out[m] = (float(np.median(c)), float(np.percentile(c, 90)))
+            out[m] = median_p90(costs[max(0, i - window):i])
     return out
 
 
@@ -182,7 +186,7 @@ def main():
                 t = time.perf_counter()
                 writer.append(runs[n_fill + j])
                 icosts[m].append(time.perf_counter() - t)
-        inter = {m: (float(np.median(c)), float(np.percentile(c, 90))) for m, c in icosts.items()}
+        inter = {m: median_p90(c) for m, c in icosts.items()}
         for m in marks:
             shutil.rmtree(parts_folder(work / f"filled-{m}.parquet"))
         parts = at_marks(np.array(counts), np.array(costs), marks, a.window)
