@@ -7,27 +7,21 @@ weighting) used every sample, so restored it has no edge and writes none.
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from workbench.io.case import load_case
+from workbench.io.samples import sample_case
 from workbench.methods import reconstruct
 from workbench.methods.restore import restore_result
 
-SAMPLE = Path(__file__).resolve().parents[1] / "data" / "aist-like" / "case.toml"
-
 
 @pytest.fixture(scope="module")
-def saved(tmp_path_factory):
+def saved():
     """The sample case (its shadow has two edge samples) fitted by a 2-generation DE, and its JSON."""
-    text = SAMPLE.read_text().replace("population = 140", "population = 12") \
-        .replace("max_generations = 2000", "max_generations = 2\nrestarts = 1\nmin_generations = 0") \
-        .replace('file = "telemetry.csv"', f'file = "{SAMPLE.parent / "telemetry.csv"}"')
-    p = tmp_path_factory.mktemp("restore") / "case.toml"
-    p.write_text(text)
-    case = load_case(p)
+    case = load_case(sample_case("aist-like"))
+    case.de.population, case.de.max_generations, case.de.restarts, case.de.min_generations = 12, 2, 1, 0
     return case, json.loads(json.dumps(reconstruct(case).to_json()))
 
 
