@@ -203,15 +203,21 @@ def solar_summary(rows, draws, seed, wall, command):
     return "\n".join(lines)
 
 
-def solar(a):
-    t0 = time.perf_counter()
-    tasks = [(i, a.seed, a.start) for i in range(a.draws)]
+def _draws(draw, tasks, workers, t0):
+    """The rows of ``draw`` over ``tasks``, on at most 2 processes, the progress on stderr every 10 draws."""
     rows = []
-    with ProcessPoolExecutor(max_workers=max(1, min(a.workers, 2))) as ex:
-        for k, r in enumerate(ex.map(solar_draw, tasks)):
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, 2))) as ex:
+        for k, r in enumerate(ex.map(draw, tasks)):
             rows += r
             if (k + 1) % 10 == 0:
                 print(f"{k + 1} draws, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return rows
+
+
+def solar(a):
+    t0 = time.perf_counter()
+    tasks = [(i, a.seed, a.start) for i in range(a.draws)]
+    rows = _draws(solar_draw, tasks, a.workers, t0)
     command = (f"python benchmarks/sigma_honesty.py --draws {a.draws} --seed {a.seed} --start {a.start}"
                + (f" --out {a.out}" if a.out else ""))
     write(rows, a.out, solar_summary(rows, a.draws, a.seed, time.perf_counter() - t0, command))
@@ -351,12 +357,7 @@ def gnss_summary(rows, draws, seed, wall, command):
 def gnss(a):
     t0 = time.perf_counter()
     tasks = [(i, a.seed, tuple(a.variants), a.max_nfev) for i in range(a.draws)]
-    rows = []
-    with ProcessPoolExecutor(max_workers=max(1, min(a.workers, 2))) as ex:
-        for k, r in enumerate(ex.map(gnss_draw, tasks)):
-            rows += r
-            if (k + 1) % 10 == 0:
-                print(f"{k + 1} draws, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    rows = _draws(gnss_draw, tasks, a.workers, t0)
     command = ("python benchmarks/sigma_honesty.py --method gnss " +
                f"--draws {a.draws} --seed {a.seed} --variants {' '.join(a.variants)} --max-nfev {a.max_nfev}"
                + (f" --out {a.out}" if a.out else ""))
