@@ -40,6 +40,7 @@ misfit at the true solution is:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -47,6 +48,7 @@ import numpy as np
 
 from workbench.campaign.studies import Study, Variant, register_study, row_head
 from workbench.core.frames import euler_from_quaternion, quaternion_distance, wrap_angle
+from workbench.io.case import Parameter
 from workbench.io.telemetry_csv import Telemetry
 from workbench.methods import reconstruct
 from workbench.simulation import simulate
@@ -58,11 +60,45 @@ NOMINAL_NOISE_A = 0.01
 #: simulation's own model on noise-free data (module docstring).
 EXACT_FLOOR_A = 1e-4
 
+#: The published Aist-1 estimate (``docs/design.md``, section 1) for the
+#: parameters the study does not draw, when the case gives no truth for them.
+PUBLISHED_ESTIMATE = {"A": 0.102, "lambda": 0.832, "mu": 0.214, "p": -18.0, "k_a": 0.0}
+
 
 def _with_albedo(case):
     # the case's albedo model; a case without one is simulated and fitted
     # with the Lambertian Earth (the study is about the albedo)
     return case if case.albedo != "none" else case.replace(albedo="lambert")
+
+
+def study_truth(case):
+    """The parameters a run simulates with, besides the drawn state.
+
+    The case's ``[truth]``, else its fixed values, else :data:`PUBLISHED_ESTIMATE`.
+    """
+    truth = dict(PUBLISHED_ESTIMATE)
+    truth.update({n: p.value for n, p in case.parameters.items() if p.fixed})
+    truth.update(case.truth or {})
+    return truth
+
+
+#: The model parameters the published-way variants fix at the truth in
+#: ``*-fixed`` (the paper does not say whether it estimated them).
+MODEL_PARAMETERS = ("lambda", "mu", "p")
+
+
+def _published_way(polish=False, fixed=()):
+    """A no-albedo fit the published way: rand/1/bin, its stop rule, one run, the smoothed grid."""
+
+    def fit_case(c):
+        truth = study_truth(c)
+        params = dict(c.parameters)
+        for n in fixed:
+            params[n] = Parameter(n, value=truth[n])
+        return c.replace(albedo="none", parameters=params,
+                         de=dataclasses.replace(c.de, strategy="published", polish=polish, start="de"))
+
+    return fit_case
 
 
 SOLAR_VARIANTS = {
@@ -72,6 +108,14 @@ SOLAR_VARIANTS = {
                          lambda c: c.replace(albedo="none")),
     "view-factor": Variant("view-factor", "fitted with the view-factor approximation",
                            lambda c: c.replace(albedo="view-factor")),
+    # the published way (docs/validation.md, "Why the published figures differ")
+    "published": Variant("published", "without albedo, the published way: rand/1/bin, stop when J "
+                         "improves by < tol over patience generations, one run, no polish",
+                         _published_way()),
+    "published-polish": Variant("published-polish", "as published, then the local polish",
+                                _published_way(polish=True)),
+    "published-fixed": Variant("published-fixed", "as published, lambda, mu and p fixed at the truth",
+                               _published_way(fixed=MODEL_PARAMETERS)),
 }
 
 
@@ -136,9 +180,7 @@ def run_solar(case, state, variants, *, run, seed, noise_sigma=0.0):
 
     t0 = time.perf_counter()
     base = _with_albedo(case)
-    truth = dict(PUBLISHED_ESTIMATE)
-    truth.update({n: p.value for n, p in base.parameters.items() if p.fixed})
-    truth.update(base.truth or {})
+    truth = study_truth(base)
     truth.update({n: state[n] for n in ("wx", "wy", "wz", "psi", "alpha", "phi")})
     sim = simulate(base.replace(truth=truth), seed=state["de_seed"], noise_sigma=noise_sigma)
     sim_wall = time.perf_counter() - t0
@@ -168,14 +210,11 @@ def run_solar(case, state, variants, *, run, seed, noise_sigma=0.0):
                     "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
                     "generations": int(res.generations), "evaluations": int(res.evaluations),
                     "wall_s": float(wall), "sim_wall_s": float(sim_wall),
-                    "noise_sigma_a": float(noise_sigma), "floor_sigma_a": float(np.max(floor))})
+                    "noise_sigma_a": float(noise_sigma), "floor_sigma_a": float(np.max(floor)),
+                    "search_path": res.search_path})
         rows.append(row)
     return rows
 
-
-#: The published Aist-1 estimate (``docs/design.md``, section 1) for the
-#: parameters the study does not draw, when the case gives no truth for them.
-PUBLISHED_ESTIMATE = {"A": 0.102, "lambda": 0.832, "mu": 0.214, "p": -18.0, "k_a": 0.0}
 
 
 register_study(Study(
