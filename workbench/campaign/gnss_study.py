@@ -21,6 +21,7 @@ from workbench.campaign.draws import axis_noise_rms, perturb_axes
 from workbench.campaign.solar_study import solar_errors
 from workbench.campaign.studies import Study, Variant, register_study, row_head
 from workbench.core.frames import quaternion_about_axis, quaternion_multiply
+from workbench.io.case import Parameter
 from workbench.io.gnss_log import GnssLog
 from workbench.methods import GnssProblem, build_gnss_problem, reconstruct_gnss
 from workbench.simulation import simulate_gnss
@@ -164,6 +165,27 @@ def _axis_noise_case(c):
     return c.replace(gnss_objective="axis")
 
 
+#: The box of lambda and mu when the published-way variant frees them (the
+#: method-S paper's box, ``docs/design.md``, section 1).
+FREE_MODEL_BOUNDS = {"lambda": (0.7, 1.5), "mu": (-0.5, 0.5)}
+
+
+def _axis_noise_published(free=False, stop_rule="stall"):
+    """The published experiment fitted the published way: rand/1/bin, one run, no scan, no polish.
+
+    ``stop_rule`` as for the method-S study's published-way variants.
+    """
+
+    def fit_case(c):
+        params = dict(c.parameters)
+        if free:
+            params.update({n: Parameter(n, bounds=b) for n, b in FREE_MODEL_BOUNDS.items()})
+        de = dataclasses.replace(c.de, strategy="published", polish=False, stop_rule=stop_rule)
+        return c.replace(gnss_objective="axis", parameters=params, de=de)
+
+    return fit_case
+
+
 GNSS_VARIANTS = {
     # exact = the fit sees the simulation's own measurement model (the drawn axis errors)
     "axis-noise": Variant("axis-noise", "the published experiment: the true antenna axis turned by "
@@ -173,6 +195,17 @@ GNSS_VARIANTS = {
                     _gnss_estimator("cone")),
     "lsq": Variant("lsq", "simulated tracked-satellite log, the published per-epoch linear "
                    "least-squares estimator, two-step fit", _gnss_estimator("lsq")),
+    # the published way (docs/validation.md, "Why the published figures differ")
+    "axis-noise-published": Variant("axis-noise-published", "the published experiment fitted the published "
+                                    "way: rand/1/bin, one run, no scan, no polish",
+                                    _axis_noise_published(), exact=True),
+    "axis-noise-published-collapse": Variant("axis-noise-published-collapse", "as axis-noise-published, but "
+                                             "run on until the population has collapsed",
+                                             _axis_noise_published(stop_rule="collapse"), exact=True),
+    "axis-noise-published-collapse-free": Variant("axis-noise-published-collapse-free", "as "
+                                                  "axis-noise-published-collapse, lambda and mu free",
+                                                  _axis_noise_published(free=True, stop_rule="collapse"),
+                                                  exact=True),
 }
 
 #: The published method-G result (``docs/design.md``, section 1): sigma 5 deg

@@ -87,16 +87,21 @@ def study_truth(case):
 MODEL_PARAMETERS = ("lambda", "mu", "p")
 
 
-def _published_way(polish=False, fixed=()):
-    """A no-albedo fit the published way: rand/1/bin, its stop rule, one run, the smoothed grid."""
+def _published_way(polish=False, fixed=(), stop_rule="stall"):
+    """A no-albedo fit the published way: rand/1/bin, one run, the smoothed grid.
+
+    ``stop_rule="stall"`` is the published rule (the best J improved by less
+    than ``[de].tol`` over ``[de].patience`` generations); ``"collapse"``
+    runs on until the population has converged as well.
+    """
 
     def fit_case(c):
         truth = study_truth(c)
         params = dict(c.parameters)
         for n in fixed:
             params[n] = Parameter(n, value=truth[n])
-        return c.replace(albedo="none", parameters=params,
-                         de=dataclasses.replace(c.de, strategy="published", polish=polish, start="de"))
+        de = dataclasses.replace(c.de, strategy="published", polish=polish, start="de", stop_rule=stop_rule)
+        return c.replace(albedo="none", parameters=params, de=de)
 
     return fit_case
 
@@ -116,6 +121,11 @@ SOLAR_VARIANTS = {
                                 _published_way(polish=True)),
     "published-fixed": Variant("published-fixed", "as published, lambda, mu and p fixed at the truth",
                                _published_way(fixed=MODEL_PARAMETERS)),
+    "published-collapse": Variant("published-collapse", "as published, but run on until the population "
+                                  "has collapsed (the robust stop rule)", _published_way(stop_rule="collapse")),
+    "published-collapse-fixed": Variant("published-collapse-fixed", "as published-collapse, lambda, mu and p "
+                                        "fixed at the truth",
+                                        _published_way(stop_rule="collapse", fixed=MODEL_PARAMETERS)),
 }
 
 

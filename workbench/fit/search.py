@@ -85,10 +85,12 @@ def stop_rule(de, strategy):
     AND the population has collapsed (standard deviation of its J below
     1 % of its mean, scipy's own criterion); the published rule
     (``strategy="published"``) without the collapse test and the minimum.
+    ``[de].stop_rule`` ("stall" or "collapse") chooses either for any strategy.
     """
     published = strategy == "published"
-    return StopRule(patience=de.patience, tol=de.tol, collapse=not published,
-                    min_generations=0 if published else de.min_generations)
+    collapse = de.stop_rule == "collapse" or (de.stop_rule == "auto" and not published)
+    return StopRule(patience=de.patience, tol=de.tol, collapse=collapse,
+                    min_generations=de.min_generations if collapse else 0)
 
 
 def run_de(problem, seed, settings=None, strategy=None, on_generation=None, cancel=None,

@@ -75,6 +75,8 @@ DE_STRATEGIES = ("robust", "published")
 DE_OBJECTIVES = ("auto", "smoothed", "raw")
 #: Allowed ``[de].start`` (method S): DE alone, or the Sun-vector start with DE as the fallback.
 DE_STARTS = ("de", "sun-vector")
+#: The DE stop rules (``[de].stop_rule``).
+DE_STOPS = ("auto", "stall", "collapse")
 
 #: One line per estimable parameter (``[parameters]`` and ``[truth]``).
 PARAMETER_MEANINGS = {
@@ -186,7 +188,7 @@ CASE_KEYS = {
         Key("F", "number in (0, 2]", 0.5, "", "mutation factor (strategy \"published\"; robust dithers it)"),
         Key("crossover", "number in [0, 1]", 0.9, "", "crossover probability"),
         Key("tol", "number >= 0", 0.001, "as J",
-            "stop when the best J improved by less than this over patience generations"),
+            "stop when the best J improved by less than this over patience generations (stop_rule)"),
         Key("patience", "integer >= 1", 30, "", "generations of the stop rule"),
         Key("max_generations", "integer >= 1", 2000, "", "generations per run at most"),
         Key("seed", "integer >= 0", 1, "", "random seed (run k uses seed + k)"),
@@ -197,6 +199,9 @@ CASE_KEYS = {
             "DE runs at most, the first included (1: no restart); strategy robust, stopping at the first "
             "run that reaches the noise floor"),
         Key("min_generations", "integer", 100, "", "generations before the stop rule applies (robust)"),
+        Key("stop_rule", "string", "auto", "",
+            "stall: the best J stalled (tol, patience); collapse: stalled after min_generations and the "
+            "population's J within 1 % of their mean; auto: stall for published, collapse for robust", DE_STOPS),
         Key("objective", "string", "auto", "",
             "what DE fits: the smoothed grid or the raw samples; auto: smoothed for published, raw for robust",
             DE_OBJECTIVES),
