@@ -86,12 +86,13 @@ def load_app_module(name=None):
 
 
 def shrunk_study_case_text(duration_s, population, patience, max_generations, min_generations,
-                           polish=True):
+                           polish=True, start="de"):
     """The method-S study case made small for tests: a shorter arc, the inertia
     and magnetic parameters fixed at their true values (6 free: the initial
-    state) and a small DE of one run."""
+    state) and a small DE of one run, by default without the Sun-vector start."""
     text = STUDY_CASE.read_text()
     edits = [("duration_s = 4080", f"duration_s = {duration_s}"),
+             ('start = "sun-vector"', f'start = "{start}"'),
              ("lambda = { bounds = [0.7, 1.5] }", "lambda = { value = 0.832 }"),
              ("mu = { bounds = [-0.5, 0.5] }", "mu = { value = 0.214 }"),
              ("p = { bounds = [-100.0, 100.0] }", "p = { value = -18.0 }"),

@@ -283,6 +283,37 @@ def test_a_registered_study_runs_on_the_engine(small_case_path, client, tmp_path
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
+def test_the_study_fits_by_the_sun_vector_first_and_its_row_says_so(tmp_path):
+    # the study case as committed (start = "sun-vector") on a 12-minute arc:
+    # noise-free currents fitted with the simulation's own model are recovered
+    # to the integrator's accuracy (truth: the simulated attitude; the 400-run
+    # study's median is 2e-5 deg) without the DE search
+    from workbench.campaign.solar_study import run_solar
+
+    p = tmp_path / "sv.toml"
+    p.write_text(shrunk_study_case_text(720, population=24, patience=8, max_generations=20, min_generations=5,
+                                        start="sun-vector"))
+    row, = run_solar(load_case(p), draw_initial_state(1, 0), [SOLAR_VARIANTS["albedo"]], run=0, seed=1)
+    assert row["search_path"] == "sun-vector" and row["generations"] == 0
+    assert row["floor_reached"] and row["att_t0_deg"] < 0.01
+
+
+@pytest.mark.parametrize("name, fixed", [("published", ()), ("published-polish", ()),
+                                         ("published-fixed", ("lambda", "mu", "p")),
+                                         ("published-collapse", ())])
+def test_published_way_variants_set_the_published_search(name, fixed):
+    case = load_case(STUDY_CASE)
+    fit = SOLAR_VARIANTS[name].fit_case(case)
+    assert fit.albedo == "none" and fit.de.strategy == "published" and fit.de.start == "de"
+    assert fit.de.polish == (name == "published-polish")
+    assert fit.de.stop_rule == ("collapse" if name == "published-collapse" else "stall")
+    assert {n for n, q in fit.parameters.items() if q.fixed} == {n for n, q in case.parameters.items()
+                                                                 if q.fixed} | set(fixed)
+    for n in fixed:     # fixed at the study's truth, the value the data are simulated with
+        assert fit.parameters[n].value == pytest.approx(case.truth[n])
+    assert case.de.strategy == "robust"      # the study's own case is untouched
+
+
 def test_summarise_ignores_nan_rows():
     df = pd.DataFrame({"run": [0, 1, 2], "variant": ["a"] * 3, "psi_err_deg": [1.0, np.nan, 3.0]})
     s = summarise(df).set_index("quantity")

@@ -65,3 +65,26 @@ def test_a_population_of_equal_J_runs_on_until_the_rule_or_the_budget_ends_it():
     ruled = DESolver(objective=lambda X: np.zeros(len(X)), lower=lo, upper=hi, seed=1, population=8,
                      stop=StopRule(patience=5, tol=1e-9, collapse=False), max_generations=30).solve()
     assert ruled.generations == 6 and ruled.stopped_by == "converged"
+
+
+def test_the_stall_rule_of_rand1_stops_short_of_the_minimum_the_collapse_rule_reaches():
+    # truth: rastrigin's global minimum is 0 at the origin. rand/1 improves its
+    # best member rarely while the population is spread, so the published
+    # stall rule (best J, a window of patience generations) ends the run far
+    # from it; the collapse rule on the same seed runs on into the minimum
+    from workbench.fit.search import stop_rule
+    from workbench.io.case import DESettings
+
+    lo, hi = np.full(4, -5.12), np.full(4, 5.12)
+
+    def run(rule):
+        de = DESettings(tol=1e-3, patience=5, min_generations=0, strategy="published", stop_rule=rule)
+        return DESolver(objective=rastrigin, lower=lo, upper=hi, stop=stop_rule(de, "published"), seed=3,
+                        strategy="published", population=40, max_generations=3000).solve()
+
+    assert not stop_rule(DESettings(strategy="published"), "published").collapse    # auto: the stall rule
+    assert stop_rule(DESettings(), "robust").collapse                                # auto: the collapse rule
+    stall, collapse = run("stall"), run("collapse")
+    assert stall.stopped_by == collapse.stopped_by == "converged"
+    assert stall.generations < collapse.generations
+    assert stall.J > 1.0 and collapse.J < stall.J

@@ -687,3 +687,26 @@ def test_axis_floor_test_counts_axis_residuals_for_either_objective():
         assert tests[objective].dof == 2 * int(pr.valid.sum()) - pr.pmap.n_free
     assert tests["visibility"].chi2_sum == pytest.approx(tests["axis"].chi2_sum)
     assert tests["visibility"].p_value == pytest.approx(tests["axis"].p_value)
+
+
+def test_axis_floor_test_carries_the_correlation_of_consecutive_axis_estimates():
+    # truth: the published least-squares estimator's errors are correlated from
+    # one 10 s epoch to the next (lag 1 about 0.21 over 200 simulated logs,
+    # docs/validation.md), the cone estimator's are not (-0.02). The bootstrap
+    # at the demo truth finds both, and the test's p-value is the two-moment
+    # chi-square with that correlation, not the plain one
+    from workbench.fit.noise_floor import chi2_p_value, correlated_chi2_p_value
+    from workbench.methods.gnss import build_gnss_problem
+    case = load_case(DEMO)
+    rho1 = {}
+    for estimator in ("lsq", "cone"):
+        pr = build_gnss_problem(case, estimator=estimator)
+        x = pr.pmap.vector(case.truth)
+        _, rho = pr.axis_error_law(x)
+        rho1[estimator] = rho[0]
+        t = pr.axis_floor_test(x)
+        assert t.p_value == pytest.approx(correlated_chi2_p_value(t.chi2_sum, t.dof, rho), rel=1e-12)
+    assert rho1["lsq"] > 0.15 and abs(rho1["cone"]) < 0.1
+    pr = build_gnss_problem(case, estimator="lsq")
+    t = pr.axis_floor_test(pr.pmap.vector(case.truth))
+    assert t.p_value != pytest.approx(chi2_p_value(t.chi2_sum, t.dof), rel=1e-3)

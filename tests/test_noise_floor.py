@@ -20,7 +20,9 @@ from workbench.fit.noise_floor import (
     channel_floor_test,
     chi2_p_value,
     combined_p_value,
+    correlated_chi2_p_value,
     floor_p_value,
+    lag_autocorrelations,
     pooled_noise_dof,
     unabsorbed_model_error,
     von_neumann_dof,
@@ -62,6 +64,33 @@ def test_chi2_p_value_of_gaussian_residuals_with_known_sigma_is_uniform():
     p = chi2_p_value(chi2_sum, n - n_free)
     for level in LEVELS:
         _assert_fraction(p, level)
+
+
+def test_two_moment_p_value_of_autocorrelated_residuals_is_uniform():
+    # truth: an AR(1) series of unit variance, z_t = a z_(t-1) + sqrt(1 - a^2) e_t,
+    # whose autocorrelations are exactly a^k (Box, Jenkins and Reinsel 2008,
+    # sec. 3.2.4); two independent components per sample as for an axis
+    # residual, a = 0.31 as measured for the published axis estimator. The
+    # plain chi-square test flags correct fits too often; the two-moment test
+    # with the law's rho does not (10 % of the level allowed for the
+    # approximation on top of the binomial tolerance)
+    rng = np.random.default_rng(17)
+    n, a, draws = 150, 0.31, DRAWS
+    e = rng.standard_normal((draws, n, 2))
+    z = np.empty_like(e)
+    z[:, 0] = e[:, 0]
+    for t in range(1, n):
+        z[:, t] = a * z[:, t - 1] + math.sqrt(1 - a * a) * e[:, t]
+    chi2_sum = np.sum(z ** 2, axis=(1, 2))
+    rho = a ** np.arange(1, 5)
+    p = correlated_chi2_p_value(chi2_sum, 2 * n, rho)
+    for level in (0.001, 0.01, 0.05):
+        _assert_fraction(p, level, rel_model=0.1)
+    assert np.mean(chi2_p_value(chi2_sum, 2 * n) < 0.01) > 1.5 * 0.01
+    # rho = 0 is the plain test; the estimator recovers the law's rho from one long series
+    assert correlated_chi2_p_value(300.0, 280, [0.0]) == chi2_p_value(300.0, 280)
+    long = z[:200].reshape(-1, 2)      # 200 series end to end: 30 000 samples
+    np.testing.assert_allclose(lag_autocorrelations(long, 4), rho, atol=0.02)
 
 
 def test_f_p_value_with_sigma_estimated_from_an_independent_sample_is_uniform():

@@ -36,7 +36,7 @@ def _axis_noise_problem(problem, eta, sigma_rad):
     """``problem`` fitted to the axis series ``eta`` whose error law is known.
 
     The noise-floor test of :func:`workbench.methods.reconstruct_gnss`
-    compares the axis residual with ``problem.expected_axis_error``; for a
+    compares the axis residual with ``problem.axis_error_law``; for a
     series with a known error law that is :func:`axis_noise_rms`, not the
     estimator's bootstrap.
     """
@@ -46,8 +46,9 @@ def _axis_noise_problem(problem, eta, sigma_rad):
         axis_rms: float = 0.0
         noise_source: str = "the drawn axis-measurement error (known law)"
 
-        def expected_axis_error(self, x, draws=0, seed=0):
-            return self.axis_rms
+        def axis_error_law(self, x, draws=0, seed=0):
+            # independent rotations at each epoch: no correlation
+            return self.axis_rms, np.zeros(1)
 
     kw = {f.name: getattr(problem, f.name) for f in dataclasses.fields(GnssProblem)}
     kw.update(eta=np.array(eta, dtype=float), valid=np.ones(len(eta), dtype=bool),

@@ -6,7 +6,9 @@ draw of the chi-square distribution with the fit's degrees of freedom,
 test"). The verdict is a p-value, compared with :data:`ACCEPT_P`:
 
 * noise sigma known (given by the case, or a bootstrap): the upper tail of
-  ``chi2(nu1)`` (:func:`chi2_p_value`);
+  ``chi2(nu1)`` (:func:`chi2_p_value`); residuals correlated from one
+  sample to the next with a known law (method G's axis estimates): the
+  two-moment chi-square (:func:`correlated_chi2_p_value`);
 * noise sigma estimated with ``nu_k`` degrees of freedom per channel (the
   smoothing spline's residual dof): an F test per channel
   (:func:`floor_p_value`), combined over the channels
@@ -79,6 +81,62 @@ def chi2_p_value(chi2_sum, dof):
     and 15.2; scipy.stats.chi2.sf).
     """
     return _scalar(stats.chi2.sf(np.asarray(chi2_sum, dtype=float), np.maximum(dof, 1.0)))
+
+
+def lag_autocorrelations(series, lags):
+    """Sample autocorrelations ``rho_1 .. rho_lags`` of a series, its columns pooled.
+
+    ``rho_k = sum_t x_t . x_{t+k} / sum_t x_t . x_t`` about the column means
+    (the biased estimator, which keeps the sequence positive definite; Box,
+    Jenkins and Reinsel, Time Series Analysis, 4th ed., 2008, sec. 2.1.5).
+
+    Parameters
+    ----------
+    series : ndarray (n,) or (n, m)
+        One row per sample, in time order.
+    lags : int
+
+    Returns
+    -------
+    ndarray (lags,)
+    """
+    x = np.asarray(series, dtype=float)
+    x = (x.reshape(len(x), -1) - x.reshape(len(x), -1).mean(axis=0))
+    c0 = float(np.sum(x * x))
+    if c0 <= 0.0 or len(x) < 2:
+        return np.zeros(lags)
+    return np.array([float(np.sum(x[k:] * x[:-k])) / c0 if k < len(x) else 0.0 for k in range(1, lags + 1)])
+
+
+def correlated_chi2_p_value(chi2_sum, dof, rho):
+    """The chi-square test for residuals correlated from one sample to the next.
+
+    For a stationary Gaussian series of unit variance with autocorrelations
+    ``rho_k``, ``S = sum z_t^2`` has mean ``n`` and variance
+    ``2 n (1 + 2 sum_k rho_k^2)`` (large ``n``). Satterthwaite's two-moment
+    approximation takes ``S nu / dof ~ chi2(nu)`` with
+    ``nu = dof / (1 + 2 sum_k rho_k^2)`` (G. E. P. Box, Ann. Math. Statist.
+    25, 290-302, 1954, eqs. 1.2 and 3.1; F. E. Satterthwaite, Biometrics
+    Bull. 2, 110-114, 1946). ``rho = 0`` is :func:`chi2_p_value`.
+
+    Parameters
+    ----------
+    chi2_sum : float
+        ``sum (r / sigma)^2``.
+    dof : float
+        ``n_data - n_free``.
+    rho : array_like
+        ``rho_1 .. rho_L`` of the residuals under the noise-only hypothesis
+        (from the noise's own law, not from the residuals tested: a misfit
+        would pass as correlation).
+
+    Returns
+    -------
+    float
+    """
+    inflation = 1.0 + 2.0 * float(np.sum(np.square(rho)))
+    nu = max(dof, 1.0) / inflation
+    return _scalar(stats.chi2.sf(np.asarray(chi2_sum, dtype=float) / inflation, nu))
 
 
 def _scalar(v):

@@ -31,13 +31,14 @@ from workbench.core.sensors import (
 )
 from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import attitude_to_params, full_attitude_box, initial_quaternion, rotations_about
-from workbench.fit.noise_floor import ACCEPT_P, FloorTest, chi2_p_value
+from workbench.fit.noise_floor import ACCEPT_P, FloorTest, correlated_chi2_p_value, lag_autocorrelations
 from workbench.fit.results import FitResult, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
 from workbench.fit.statistics import (
     central_hessian,
     covariance,
     hac_covariance,
+    newey_west_lags,
     sample_scores,
     sandwich_covariance,
 )
@@ -221,46 +222,63 @@ class GnssProblem:
         self.sigma_method = "unscaled Gauss-Newton information of the square-root deviance residuals"
         return cov, corr
 
-    def expected_axis_error(self, x, draws=EXPECTED_ERROR_DRAWS, seed=0):
-        """RMS angle (rad) the axis estimator would err by if ``x`` were the truth.
+    def axis_error_law(self, x, draws=EXPECTED_ERROR_DRAWS, seed=0):
+        """How the axis estimator would err if ``x`` were the truth: RMS angle (rad) and lag autocorrelations.
 
         A parametric bootstrap on the log's own geometry: the tracked
         pattern the model at ``x`` implies (with the case's loss of lock) is
         fed to the same estimator and compared with the model axis. This is
         the noise floor of the axis residual, which depends on how many
-        satellites are in view and how they are spread.
+        satellites are in view and how they are spread; consecutive
+        estimates see nearly the same satellites, so their errors are
+        correlated (:func:`~workbench.fit.noise_floor.lag_autocorrelations`
+        of the error vectors over :func:`~workbench.fit.statistics.newey_west_lags`
+        epochs, the epochs without an estimate skipped).
+
+        Returns
+        -------
+        rms : float
+        rho : ndarray (L,)
         """
         zeta = self.zeta(np.atleast_2d(x))[0]
         vis = visible(zeta, self.g_O, ~self.usable, self.half_angle)
         rng = np.random.default_rng(seed)
-        sq = []
+        errors = []
         for _ in range(draws if self.case.loss_of_lock > 0 else 1):
             tr = vis & (rng.random(vis.shape) >= self.case.loss_of_lock)
             est, ok = estimate_axis(self.g_O, tr, self.usable, self.half_angle, self.estimator)
             ok &= self.valid
-            sq.append(np.sum((est[ok] - zeta[ok]) ** 2, axis=1))
-        return float(math.sqrt(np.mean(np.concatenate(sq))))
+            errors.append(est[ok] - zeta[ok])
+        lags = newey_west_lags(int(self.valid.sum()))
+        rho = np.mean([lag_autocorrelations(e, lags) for e in errors], axis=0)
+        return float(math.sqrt(np.mean(np.concatenate([np.sum(e ** 2, axis=1) for e in errors])))), rho
+
+    def expected_axis_error(self, x, draws=EXPECTED_ERROR_DRAWS, seed=0):
+        """RMS angle (rad) the axis estimator would err by if ``x`` were the truth (:meth:`axis_error_law`)."""
+        return self.axis_error_law(x, draws, seed)[0]
 
     def axis_floor_test(self, x):
         """The noise-floor test of method G at ``x``
         (:class:`workbench.fit.noise_floor.FloorTest`).
 
         Each axis residual has 2 degrees of freedom and the
-        bootstrap RMS :meth:`expected_axis_error` ``sigma_a``, so each of
+        bootstrap RMS ``sigma_a`` of :meth:`axis_error_law`, so each of
         its tangent components has variance ``sigma_a^2 / 2``:
         ``chi2_sum = sum |zeta - eta|^2 / (sigma_a^2 / 2)`` at ``2 n - n_free``
         degrees of freedom, tested as with a known noise (the bootstrap's
-        draws make its own error small). ``n`` counts the epochs with an axis
-        estimate whatever the objective: with ``objective = "visibility"``
-        :attr:`n_dof` counts satellite-epochs, which are not this test's data.
+        draws make its own error small), with the bootstrap errors' lag
+        autocorrelations (:func:`~workbench.fit.noise_floor.correlated_chi2_p_value`).
+        ``n`` counts the epochs with an axis estimate whatever the objective:
+        with ``objective = "visibility"`` :attr:`n_dof` counts satellite-epochs,
+        which are not this test's data.
         """
         r = self.axis_residuals(self.zeta(np.atleast_2d(x)))[0]
-        floor = self.expected_axis_error(x)
+        floor, rho = self.axis_error_law(x)
         self.sigma_axis = floor
         chi2_sum = axis_chi2_sum(float(r @ r), floor)
         dof = max(2 * int(self.valid.sum()) - self.pmap.n_free, 1)
         return FloorTest(chi2_sum=chi2_sum, dof=dof, noise_dof=math.inf,
-                         p_value=chi2_p_value(chi2_sum, dof))
+                         p_value=correlated_chi2_p_value(chi2_sum, dof, rho))
 
     def misclassified(self, x):
         """Fraction of usable pairs the model at ``x`` gets wrong (tracked vs in the cone)."""
