@@ -451,8 +451,9 @@ def _add_campaign_commands(sub):
     m.add_argument("case", type=Path, help=CASE_HELP)
     m.add_argument("--runs", type=int, required=True, help="number of runs (random initial states)")
     m.add_argument("--variants", nargs="+", default=None,
-                   help="model variants to fit (method S: albedo, no-albedo, view-factor; "
-                        "default albedo no-albedo)")
+                   help="model variants to fit (method S: albedo, no-albedo, view-factor, and published, "
+                        "published-polish, published-fixed, published-collapse; default albedo no-albedo; "
+                        "method G: axis-noise, cone, lsq, and axis-noise-published[-collapse[-free]])")
     m.add_argument("--scheduler", default=None, help="address of a Dask scheduler (default: a local cluster)")
     m.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
     m.add_argument("--seed", type=int, default=None, help="campaign seed (default: [de].seed)")

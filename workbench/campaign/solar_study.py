@@ -123,9 +123,6 @@ SOLAR_VARIANTS = {
                                _published_way(fixed=MODEL_PARAMETERS)),
     "published-collapse": Variant("published-collapse", "as published, but run on until the population "
                                   "has collapsed (the robust stop rule)", _published_way(stop_rule="collapse")),
-    "published-collapse-fixed": Variant("published-collapse-fixed", "as published-collapse, lambda, mu and p "
-                                        "fixed at the truth",
-                                        _published_way(stop_rule="collapse", fixed=MODEL_PARAMETERS)),
 }
 
 
@@ -224,7 +221,6 @@ def run_solar(case, state, variants, *, run, seed, noise_sigma=0.0):
                     "search_path": res.search_path})
         rows.append(row)
     return rows
-
 
 
 register_study(Study(
