@@ -182,7 +182,8 @@ def set_fit_widgets(app, de, arc):
     """Type the DE settings ``de`` and the arc ``arc`` (duration_s, step_s) into a ReconApp's widgets."""
     widgets = {"population": app.w_population, "max_generations": app.w_max_gen,
                "min_generations": app.w_min_gen, "patience": app.w_patience, "restarts": app.w_restarts,
-               "strategy": app.w_strategy, "polish": app.w_polish, "seed": app.w_seed, "tol": app.w_tol}
+               "strategy": app.w_strategy, "start": app.w_start, "polish": app.w_polish, "seed": app.w_seed,
+               "tol": app.w_tol}
     for k, v in de.items():
         widgets[k].value = v
     app.w_duration.value = arc["duration_s"]

@@ -257,6 +257,19 @@ def test_a_method_s_result_tab_has_nothing_of_method_g(results):
     assert "j, a²" in text
 
 
+def test_a_method_s_result_shows_the_currents_sun_directions_against_the_fit(results):
+    # the Sun direction in body axes that the lit panels give per sample,
+    # beside the fitted motion's (workbench.methods.sun_vector_comparison),
+    # and the search path that gave the estimate
+    tab = _tab(results["S"])
+    names = [f.name for f in _figures(tab)]
+    assert "wb-sun-vector" in names
+    text = " ".join(_texts(tab))
+    assert "Sun direction in body axes" in text and "search path: differential evolution" in text
+    assert "angle between estimate and fit" in text
+    assert "wb-sun-vector" not in [f.name for f in _figures(_tab(results["G"]))]
+
+
 def test_the_j_axis_carries_the_methods_unit(results):
     for key, label in (("S", "J, A²"), ("G", "J (dimensionless)")):
         r = results[key]

@@ -283,6 +283,21 @@ def test_viewer_run_streams_every_generation_and_shows_the_result(telemetry_byte
                                atol=1e-9)
 
 
+def test_the_sun_vector_start_is_offered_for_method_s_and_its_path_is_shown(telemetry_bytes):
+    # the fit takes the Start setting ([de].start) and the Result tab names the
+    # path the search took (sun-vector, or DE after it when it missed the floor)
+    app = _viewer_with_fast_fit(telemetry_bytes, start="sun-vector")
+    assert app.w_start.visible
+    app.w_run.clicks += 1
+    assert app.session.wait(180)
+    assert app.session.status == "done", app.session.error
+    r = app.session.result
+    assert r.case.de.start == "sun-vector" and r.search_path.startswith("sun-vector")
+    text = " ".join(str(o.object) for o in app.result_pane.select(pn.pane.Markdown))
+    assert f"search path: {r.search_path}" in text
+    assert not ReconApp(case_name="gnss-demo").w_start.visible
+
+
 def test_stop_ends_the_run_and_keeps_the_best_so_far(telemetry_bytes):
     app = _viewer_with_fast_fit(telemetry_bytes, max_generations=5000, min_generations=5000)
     app.w_run.clicks += 1

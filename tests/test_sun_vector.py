@@ -18,7 +18,7 @@ from workbench.core.frames import attitude_matrix
 from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
 from workbench.fit.sun_vector_start import sun_vector_series
 from workbench.io.case import Parameter, load_case
-from workbench.methods.solar import SEARCH_PATHS, build_problem, reconstruct_solar
+from workbench.methods.solar import SEARCH_PATHS, build_problem, reconstruct_solar, sun_vector_comparison
 from workbench.simulation import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,3 +151,14 @@ def test_sample_case_reaches_the_floor_with_few_evaluations_from_the_sun_vector(
     # the same minimum: within 3 sigma of each other in every parameter
     for n in de.names:
         assert abs(sv.values[n] - de.values[n]) < 3 * de.sigma[n], n
+    # what the Result tab shows: the currents' Sun directions scatter about the
+    # fitted one within their own uncertainty (the angle of a 2-D error has
+    # E[angle^2] = trace C), and the fit's direction at the samples is its
+    # direction on the model grid at the same times
+    c = sun_vector_comparison(sv)
+    assert len(c.t) >= 20
+    rms = float(np.sqrt(np.mean((c.angle_deg / c.sigma_deg) ** 2)))
+    assert RMS_BAND[0] < rms < RMS_BAND[1], rms
+    k = np.rint(c.t / case.step_s).astype(int)
+    assert np.allclose(c.t_grid[k], c.t)
+    np.testing.assert_allclose(c.model_grid[k], c.model, atol=1e-9)

@@ -63,7 +63,7 @@ WIDGETS = {
                   "w_toml_apply", "w_tle_text", "w_tle_apply"),
     "params_card": ("w_params",),
     "de_card": ("w_population", "w_max_gen", "w_min_gen", "w_patience", "w_F", "w_cr", "w_tol", "w_restarts",
-                "w_seed", "w_strategy", "w_polish"),
+                "w_seed", "w_strategy", "w_start", "w_polish"),
     "model_card": ("w_albedo", "w_profile", "w_shadow", "w_torques", "w_duration", "w_step", "w_gap"),
     "panels_card": ("w_panels",),
     "fit_tab": ("progress", "bar", "conv_source", "conv_fig", "best_table", "live_pane"),

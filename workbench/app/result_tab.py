@@ -14,7 +14,7 @@ import numpy as np
 import panel as pn
 
 from workbench.app.panes import FIG_KEY, grid, hide_legends, sky_grid
-from workbench.methods import method_of_result
+from workbench.methods import method_of_result, sun_vector_comparison
 from workbench.methods.registry import TUMBLER
 from workbench.viz.figures import (
     NOT_FITTED,
@@ -27,6 +27,7 @@ from workbench.viz.figures import (
     residual_figure,
     result_header_html,
     summary_html,
+    sun_vector_figures,
     tumbler_figures,
 )
 
@@ -127,7 +128,7 @@ class ResultTab(pn.viewable.Viewer):
         cols = r.case.panel_columns
         tumbler = method_of_result(r) is TUMBLER
         conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit, per_stage=tumbler)
-        extra, key, frame = [], FIG_KEY, ""
+        extra, key, frame, sun = [], FIG_KEY, "", []
         if tumbler:             # its ArcFit: the arc's samples as read, the model at them
             figs, res = tumbler_figures(r, width=340, height=240)
             key = ("Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model; "
@@ -143,22 +144,36 @@ class ResultTab(pn.viewable.Viewer):
                 if not np.isfinite(y_raw[:, j]).any():
                     fig.title.text += " (no data)"
             res = residual_figure(t_raw, y_raw - model_raw, cols)
+            sun = self._sun_vector(r)
         res.name = "wb-residuals"       # found by name in the page (tests, scripts)
         fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         hide_legends(figs)
         if with_time is not None:
-            with_time(list(figs) + [res, fa, fw])
+            with_time(list(figs) + [res, fa, fw] + [p.object for p in sun if isinstance(p, pn.pane.Bokeh)])
         self.result_pane.objects = [
             head, *self._table(r), *extra,
             pn.pane.Markdown("### Measured vs model currents per panel"),
             pn.pane.Markdown(key, styles={"font-size": "12px"}),
             grid(figs),
             pn.pane.Bokeh(res),
+            *sun,
             pn.pane.Markdown("### Attitude history"),
             *([pn.pane.Markdown(frame, styles={"font-size": "12px"})] if frame else []),
             pn.pane.Bokeh(fa), pn.pane.Bokeh(fw),
             pn.pane.Bokeh(conv),
         ]
+
+    @staticmethod
+    def _sun_vector(r):
+        """Method S: the Sun direction the lit panels give per sample against the fit's."""
+        c = sun_vector_comparison(r)
+        if c is None:
+            return [pn.pane.Markdown("*No sample has three non-coplanar lit panels: the currents give no Sun "
+                                     "direction of their own.*", styles={"font-size": "12px"})]
+        fc, fa = sun_vector_figures(c.t, c.estimate, c.sigma_deg, c.angle_deg, c.t_grid, c.model_grid)
+        fc.name = "wb-sun-vector"
+        return [pn.pane.Markdown(f"### Sun direction in body axes ({len(c.t)} lit samples; search path: "
+                                 f"{html.escape(r.search_path)})"), pn.pane.Bokeh(fc), pn.pane.Bokeh(fa)]
 
     def _show_gnss(self, r, with_time, head):
         """Method G: the axis estimates vs the fitted axis, sky plots."""

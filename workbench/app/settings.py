@@ -19,7 +19,7 @@ from param.parameterized import batch_call_watchers
 from workbench.app.config import STRATEGIES
 from workbench.app.fit_session import number
 from workbench.core.errors import InputError
-from workbench.io.case import ALBEDO_MODELS, ALBEDO_PROFILES, PARAMETERS, SHADOW_MODELS
+from workbench.io.case import ALBEDO_MODELS, ALBEDO_PROFILES, DE_STARTS, PARAMETERS, SHADOW_MODELS
 
 PARAMETER_COLUMNS = ["parameter", "estimate", "value", "lower", "upper", "unit"]
 PANEL_COLUMNS = ["column", "nx", "ny", "nz", "Imax_A"]
@@ -46,10 +46,11 @@ class DESettings(param.Parameterized):
     restarts = _count("Restarts")
     seed = _count("Seed")
     strategy = param.Selector(default=STRATEGIES[0], objects=list(STRATEGIES), label="Strategy")
+    start = param.Selector(default=DE_STARTS[0], objects=list(DE_STARTS), label="Start (method S)")
     polish = param.Boolean(default=False, label="Local polish (least squares)")
 
     KEYS = ("population", "max_generations", "min_generations", "patience", "F", "crossover", "tol",
-            "restarts", "seed", "strategy", "polish")
+            "restarts", "seed", "strategy", "start", "polish")
 
     def show(self, de):
         """Take the values of ``FitSession.de_settings()`` (a strategy not offered is added)."""
@@ -185,7 +186,7 @@ class FitSettings:
 
     def _numeric(self):
         """key -> the Parameterized holding it and its name, of every number field."""
-        out = {f"de.{k}": (self.de, k) for k in DESettings.KEYS if k not in ("strategy", "polish")}
+        out = {f"de.{k}": (self.de, k) for k in DESettings.KEYS if k not in ("strategy", "start", "polish")}
         out.update({f"arc.{k}": (self.arc, k) for k in ("duration_s", "step_s", "max_gap_s")})
         return out
 

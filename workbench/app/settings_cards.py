@@ -123,6 +123,7 @@ class FitSettingsCard(pn.viewable.Viewer):
         self.w_restarts = pn.widgets.IntInput.from_param(p.restarts, width=120)
         self.w_seed = pn.widgets.IntInput.from_param(p.seed, width=120)
         self.w_strategy = pn.widgets.Select.from_param(p.strategy, width=120)
+        self.w_start = pn.widgets.Select.from_param(p.start, width=120)
         self.w_polish = pn.widgets.Checkbox.from_param(p.polish, width=250)
         self.fields = {f"de.{k}": w for k, w in zip(
             ("population", "max_generations", "min_generations", "patience", "F", "crossover", "tol", "restarts",
@@ -132,7 +133,7 @@ class FitSettingsCard(pn.viewable.Viewer):
         self._layout = pn.Card(
             pn.GridBox(self.w_population, self.w_max_gen, self.w_min_gen, self.w_patience,
                        self.w_F, self.w_cr, self.w_tol, self.w_restarts, self.w_seed, self.w_strategy,
-                       ncols=3),
+                       self.w_start, ncols=3),
             pn.Column(self.w_polish, margin=0),      # a card restores its direct children's visibility
             title="3 · Fit settings (differential evolution)", collapsed=True, sizing_mode="stretch_width")
 
@@ -141,7 +142,7 @@ class FitSettingsCard(pn.viewable.Viewer):
 
     def inputs(self):
         return [self.w_population, self.w_max_gen, self.w_min_gen, self.w_patience, self.w_F, self.w_cr,
-                self.w_tol, self.w_restarts, self.w_seed, self.w_strategy, self.w_polish]
+                self.w_tol, self.w_restarts, self.w_seed, self.w_strategy, self.w_start, self.w_polish]
 
     def mark(self, problems):
         mark_widgets(self.fields, problems)
@@ -153,6 +154,8 @@ class FitSettingsCard(pn.viewable.Viewer):
             w.visible = not tumbler or key[3:] in TUMBLER_DE_KEYS
         for w in (self.w_F, self.w_cr, self.w_strategy, self.w_polish):
             w.visible = not tumbler
+        # the Sun-vector start needs panel currents and the dynamics of method S
+        self.w_start.visible = method.name == "solar"
         unit = {"A^2": "A²"}.get(method.J_unit, method.J_unit)
         self.w_tol.label = f"Tolerance, {unit}" if unit else "Tolerance (of J)"
 

@@ -34,6 +34,7 @@ from workbench.methods.solar import (
     reconstruct_solar,
     recovery_errors,
     sun_line_rotations,
+    sun_vector_comparison,
 )
 from workbench.methods.tumbler import TumblerResult, model_parameters, reconstruct_tumbler, settings_from_case
 
@@ -42,5 +43,5 @@ __all__ = [
     "axis_twin", "build_gnss_problem", "build_problem", "current_limits", "method_of",
     "method_of_result", "model_parameters", "reconstruct", "reconstruct_gnss", "reconstruct_solar",
     "reconstruct_tumbler", "recovery_errors", "settings_from_case", "sun_line_rotations",
-    "twin_recovery_errors",
+    "sun_vector_comparison", "twin_recovery_errors",
 ]

@@ -735,6 +735,62 @@ SEARCH_PATHS = {
 }
 
 
+@dataclass(frozen=True)
+class SunVectorComparison:
+    """The Sun-vector estimates of the data beside the fitted model's Sun direction (body axes).
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        Times of the lit samples that gave an estimate, s.
+    estimate : ndarray (n, 3)
+        :func:`workbench.fit.sun_vector_start.sun_vector_series`.
+    sigma_deg : ndarray (n,)
+        Each estimate's 1-sigma direction error, ``sqrt(trace C)`` in deg.
+    model : ndarray (n, 3)
+        The fit's Sun direction at the same samples.
+    angle_deg : ndarray (n,)
+        Angle between estimate and model.
+    t_grid, model_grid : ndarray (g,), (g, 3)
+        The fit's Sun direction on the model grid.
+    """
+
+    t: np.ndarray
+    estimate: np.ndarray
+    sigma_deg: np.ndarray
+    model: np.ndarray
+    angle_deg: np.ndarray
+    t_grid: np.ndarray
+    model_grid: np.ndarray
+
+
+def sun_vector_comparison(result):
+    """The Sun directions the currents give, against those of the fitted motion (method S).
+
+    Parameters
+    ----------
+    result : SolarResult
+        With its ``problem``.
+
+    Returns
+    -------
+    SunVectorComparison or None
+        None when no sample has three non-coplanar lit normals.
+    """
+    problem = result.problem
+    series = sun_vector_series(problem)
+    if series.n == 0:
+        return None
+    x = problem.pmap.vector(result.values)
+    model = problem.sample_sun_B(x[None, :])[0][series.index]
+    cos = np.clip(np.sum(model * series.sun_B, axis=1), -1.0, 1.0)
+    return SunVectorComparison(
+        t=series.t, estimate=series.sun_B,
+        sigma_deg=np.degrees(np.sqrt(np.trace(series.cov, axis1=1, axis2=2))), model=model,
+        angle_deg=np.degrees(np.arccos(cos)), t_grid=np.asarray(result.t),
+        model_grid=rotate(attitude_matrix(result.q), problem.arc.sun_O))
+
+
 def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     """The estimate of the Sun-vector start (``[de].start = "sun-vector"``), if it reaches the noise floor.
 

@@ -834,6 +834,36 @@ def axis_figures(t, eta, valid, n_tracked, zeta=None, estimator="", width=860, h
     return fc, fn
 
 
+def sun_vector_figures(t, estimate, sigma_deg, angle_deg, t_grid, model_grid, width=860, height=240,
+                       stretch=True):
+    """Sun direction in body axes: the currents' per-sample estimates (dots) and the fit (lines).
+
+    Returns the component figure and one of the angle between each estimate
+    and the fit beside the estimate's own 1-sigma (deg).
+    """
+    tm, tg = _minutes(t), _minutes(t_grid)
+    fc = _figure(width, height, stretch, title="Sun direction in body axes: estimates from the lit panels "
+                 "(dots) and the fitted motion (lines)", x_axis_label="time from start, min",
+                 y_axis_label="component (unit vector)", y_range=(-1.1, 1.1), tools=TOOLS)
+    for i, name in enumerate(("x", "y", "z")):
+        fc.scatter(tm, estimate[:, i], size=4, color=PANEL_COLORS[i], legend_label=name,
+                   name=f"{name} estimate")
+        fc.line(tg, model_grid[:, i], color=PANEL_COLORS[i], line_width=2, legend_label=name, name=f"{name} fit")
+    _time_hover(fc, "component", "")
+    _legend_outside(fc)
+    top = float(np.nanmax(np.concatenate([angle_deg, sigma_deg]))) if len(t) else 1.0
+    fa = _figure(width, height, stretch, x_range=fc.x_range, x_axis_label="time from start, min",
+                 y_axis_label="angle, deg", y_range=Range1d(start=0.0, end=1.1 * top if top > 0 else 1.0),
+                 title="angle between estimate and fit, and the estimate's 1-sigma", tools=TOOLS)
+    dots = fa.scatter(tm, angle_deg, size=4, color="#d62728", legend_label="estimate vs fit",
+                      name="angle between estimate and fit")
+    band = fa.scatter(tm, sigma_deg, size=4, marker="triangle", color="#7f7f7f", legend_label="1-sigma",
+                      name="estimate 1-sigma")
+    fa.add_tools(HoverTool(renderers=[dots, band], tooltips=[("time", "@x{0.0} min"), ("angle", "@y{0.00} deg")]))
+    _legend_outside(fa, "below", "horizontal")
+    return fc, fa
+
+
 # --------------------------------------------------------------------------
 # Monte Carlo campaigns (workbench.campaign): error histograms with M and sigma
 
