@@ -1,15 +1,15 @@
-"""The published studies run the published way: which factor moves our figures towards the papers'.
+r"""The published studies run the published way: which factor moves our figures towards the papers'.
 
 The runs are ordinary campaigns of the registered studies, on the same seed
 as the 400-run studies (run k has the same initial state, noise and DE seed
 in every variant and every campaign), with the published-way variants of
 ``workbench.campaign.solar_study`` and ``workbench.campaign.gnss_study``::
 
-    workbench montecarlo data/aist-like/montecarlo.toml --runs 100 --seed 1 \\
-        --variants published published-polish published-fixed published-collapse \\
+    workbench montecarlo data/aist-like/montecarlo.toml --runs 100 --seed 1 \
+        --variants published published-polish published-fixed published-collapse \
         --out published-solar.parquet
-    workbench montecarlo data/gnss-demo/montecarlo.toml --runs 50 --seed 1 \\
-        --variants axis-noise-published axis-noise-published-collapse \\
+    workbench montecarlo data/gnss-demo/montecarlo.toml --runs 50 --seed 1 \
+        --variants axis-noise-published axis-noise-published-collapse \
                    axis-noise-published-collapse-free --out published-gnss.parquet
 
 This script puts them beside the workbench's own fits of the same runs (the
@@ -19,9 +19,9 @@ those the result does not flag, and the 3 sigma (ddof = 1) of the rate and
 angle errors over all runs, over the fits within 10 deg of the truth (the
 search found the right basin) and over the fits at the floor::
 
-    python benchmarks/published_way.py \\
-        --rows published-solar.parquet benchmarks/results/mc-solar-400-sun-vector/mc-solar.parquet \\
-        --rows published-gnss.parquet benchmarks/results/mc-gnss-400/mc-gnss.parquet \\
+    python benchmarks/published_way.py \
+        --rows published-solar.parquet benchmarks/results/mc-solar-400-sun-vector/mc-solar.parquet \
+        --rows published-gnss.parquet benchmarks/results/mc-gnss-400/mc-gnss.parquet \
         --variants published published-polish published-fixed published-collapse no-albedo \
                    axis-noise axis-noise-published axis-noise-published-collapse \
                    axis-noise-published-collapse-free \
@@ -94,6 +94,9 @@ def main(argv=None):
         df, n = group_rows(paths)
         if args.variants:
             df = df[df.variant.isin(args.variants)]
+        if df.empty:
+            print(f"no rows of these variants in {', '.join(str(p) for p in paths)}")
+            continue
         table = summarise(df)
         table.insert(0, "method", df.method.iloc[0])
         tables.append(table)

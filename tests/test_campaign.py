@@ -8,6 +8,7 @@ killed mid-way (SIGKILL of the whole process group) and resumed must give
 the same rows, none lost and none duplicated.
 """
 
+import dataclasses
 import math
 import os
 import signal
@@ -248,6 +249,11 @@ def test_resume_refuses_other_settings(seeded, small_case_path, client):
     with pytest.raises(InputError, match="seed"):
         run_campaign(load_case(small_case_path), RUNS, seeded["out"], seed=2, client=client,
                      progress=False)
+    # rows of one variant must come from one search: the file's runs used DE alone
+    case = load_case(small_case_path)
+    sv = case.replace(de=dataclasses.replace(case.de, start="sun-vector"))
+    with pytest.raises(InputError, match=r"\[de\]\.start = 'de'"):
+        run_campaign(sv, RUNS, seeded["out"], client=client, progress=False)
 
 
 # --------------------------------------------------------------------------
@@ -311,7 +317,6 @@ def test_published_way_variants_set_the_published_search(name, fixed):
                                                                  if q.fixed} | set(fixed)
     for n in fixed:     # fixed at the study's truth, the value the data are simulated with
         assert fit.parameters[n].value == pytest.approx(case.truth[n])
-    assert case.de.strategy == "robust"      # the study's own case is untouched
 
 
 def test_summarise_ignores_nan_rows():

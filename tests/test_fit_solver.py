@@ -87,4 +87,4 @@ def test_the_stall_rule_of_rand1_stops_short_of_the_minimum_the_collapse_rule_re
     stall, collapse = run("stall"), run("collapse")
     assert stall.stopped_by == collapse.stopped_by == "converged"
     assert stall.generations < collapse.generations
-    assert stall.J > 1.0 and collapse.J < stall.J
+    assert stall.J > 1.0 and collapse.J < 1e-6

@@ -70,7 +70,8 @@ def test_two_moment_p_value_of_autocorrelated_residuals_is_uniform():
     # truth: an AR(1) series of unit variance, z_t = a z_(t-1) + sqrt(1 - a^2) e_t,
     # whose autocorrelations are exactly a^k (Box, Jenkins and Reinsel 2008,
     # sec. 3.2.4); two independent components per sample as for an axis
-    # residual, a = 0.31 as measured for the published axis estimator. The
+    # residual, a = 0.31, the largest lag-1 correlation measured for the
+    # published axis estimator (0.21-0.25 on the demo case). The
     # plain chi-square test flags correct fits too often; the two-moment test
     # with the law's rho does not (10 % of the level allowed for the
     # approximation on top of the binomial tolerance)

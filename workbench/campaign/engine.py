@@ -202,6 +202,11 @@ class _Plan:
     done: int
 
 
+def _search_start(meta):
+    """``[de].start`` of the case a campaign's metadata holds (``"de"``: older files, or none saved)."""
+    return ((meta.get("case") or {}).get("de") or {}).get("start", "de")
+
+
 def _plan(case, runs, out, variants, seed, noise_sigma):
     """Check the settings against the study and the file, and list the runs left (:class:`_Plan`)."""
     case = study_case(case)
@@ -224,6 +229,11 @@ def _plan(case, runs, out, variants, seed, noise_sigma):
                 raise InputError(f"was made with {k} = {old_meta.get(k)!r}, this campaign has "
                                  f"{meta[k]!r}: resume with the same settings or use another --out",
                                  str(out))
+        if _search_start(old_meta) != _search_start(meta):
+            # rows of one variant name must come from one search
+            raise InputError(f"was made with [de].start = {_search_start(old_meta)!r}, this campaign has "
+                             f"{_search_start(meta)!r}: resume with the same settings or use another --out",
+                             str(out))
         meta["variants"] = list(dict.fromkeys(old_meta.get("variants", []) + list(variants)))
         rows = old.to_dict("records")
     have = {}

@@ -201,7 +201,8 @@ GNSS_VARIANTS = {
                                     "way: rand/1/bin, one run, no scan, no polish",
                                     _axis_noise_published(), exact=True),
     "axis-noise-published-collapse": Variant("axis-noise-published-collapse", "as axis-noise-published, but "
-                                             "run on until the population has collapsed",
+                                             "run on until the population has collapsed or "
+                                             "[de].max_generations",
                                              _axis_noise_published(stop_rule="collapse"), exact=True),
     "axis-noise-published-collapse-free": Variant("axis-noise-published-collapse-free", "as "
                                                   "axis-noise-published-collapse, lambda and mu free",

@@ -122,7 +122,8 @@ SOLAR_VARIANTS = {
     "published-fixed": Variant("published-fixed", "as published, lambda, mu and p fixed at the truth",
                                _published_way(fixed=MODEL_PARAMETERS)),
     "published-collapse": Variant("published-collapse", "as published, but run on until the population "
-                                  "has collapsed (the robust stop rule)", _published_way(stop_rule="collapse")),
+                                  "has collapsed (the robust stop rule) or [de].max_generations",
+                                  _published_way(stop_rule="collapse")),
 }
 
 

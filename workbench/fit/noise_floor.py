@@ -101,11 +101,20 @@ def lag_autocorrelations(series, lags):
     ndarray (lags,)
     """
     x = np.asarray(series, dtype=float)
-    x = (x.reshape(len(x), -1) - x.reshape(len(x), -1).mean(axis=0))
+    if len(x) < 2:
+        return np.zeros(lags)
+    x = x.reshape(len(x), -1)
+    x = x - x.mean(axis=0)
     c0 = float(np.sum(x * x))
-    if c0 <= 0.0 or len(x) < 2:
+    if c0 <= 0.0:
         return np.zeros(lags)
     return np.array([float(np.sum(x[k:] * x[:-k])) / c0 if k < len(x) else 0.0 for k in range(1, lags + 1)])
+
+
+def variance_factor(rho):
+    """``c = 1 + 2 sum_k rho_k^2``: how much lag correlations ``rho`` inflate the
+    variance of a sum of squares (:func:`correlated_chi2_p_value`)."""
+    return 1.0 + 2.0 * float(np.sum(np.square(rho)))
 
 
 def correlated_chi2_p_value(chi2_sum, dof, rho):
@@ -113,9 +122,9 @@ def correlated_chi2_p_value(chi2_sum, dof, rho):
 
     For a stationary Gaussian series of unit variance with autocorrelations
     ``rho_k``, ``S = sum z_t^2`` has mean ``n`` and variance
-    ``2 n (1 + 2 sum_k rho_k^2)`` (large ``n``). Satterthwaite's two-moment
-    approximation takes ``S nu / dof ~ chi2(nu)`` with
-    ``nu = dof / (1 + 2 sum_k rho_k^2)`` (G. E. P. Box, Ann. Math. Statist.
+    ``2 n c``, ``c = 1 + 2 sum_k rho_k^2`` (large ``n``; :func:`variance_factor`).
+    Satterthwaite's two-moment approximation takes ``S / c ~ chi2(dof / c)``
+    (G. E. P. Box, Ann. Math. Statist.
     25, 290-302, 1954, eqs. 1.2 and 3.1; F. E. Satterthwaite, Biometrics
     Bull. 2, 110-114, 1946). ``rho = 0`` is :func:`chi2_p_value`.
 
@@ -134,7 +143,7 @@ def correlated_chi2_p_value(chi2_sum, dof, rho):
     -------
     float
     """
-    inflation = 1.0 + 2.0 * float(np.sum(np.square(rho)))
+    inflation = variance_factor(rho)
     nu = max(dof, 1.0) / inflation
     return _scalar(stats.chi2.sf(np.asarray(chi2_sum, dtype=float) / inflation, nu))
 

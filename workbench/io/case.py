@@ -47,7 +47,7 @@ from workbench.io.case_keys import (
     CASE_TABLES,
     DE_OBJECTIVES,
     DE_STARTS,
-    DE_STOPS,
+    DE_STOP_RULES,
     DE_STRATEGIES,
     DEFAULT_ESTIMATED,
     DEFAULT_PANELS,
@@ -74,7 +74,7 @@ __all__ = [
     "PARAMETERS", "PARAMETER_ORDER", "PERIODIC", "TUMBLER_PARAMETERS", "ParameterSpec",
     # the keys it accepts (workbench.io.case_keys)
     "ALBEDO_MODELS", "ALBEDO_PROFILES", "AXIS_ESTIMATORS", "CASE_KEYS", "CASE_TABLES", "DEFAULT_ESTIMATED",
-    "DEFAULT_PANELS", "DEFAULT_VALUES", "DE_OBJECTIVES", "DE_STARTS", "DE_STOPS", "DE_STRATEGIES", "FIELD_MODELS",
+    "DEFAULT_PANELS", "DEFAULT_VALUES", "DE_OBJECTIVES", "DE_STARTS", "DE_STOP_RULES", "DE_STRATEGIES", "FIELD_MODELS",
     "FORMATS", "FRAMES",
     "GNSS_OBJECTIVES", "MAX_RATE_DEG_S", "METHODS", "NOMINAL_NAMES", "PARAMETER_MEANINGS", "SHADOW_MODELS",
     "TORQUES", "Key", "Text", "case_keys_markdown",
@@ -645,8 +645,8 @@ def _check_de(rd, d):
         rd.fail("[de].objective", f"{d.objective!r} is not one of {', '.join(DE_OBJECTIVES)}")
     if d.start not in DE_STARTS:
         rd.fail("[de].start", f"{d.start!r} is not one of {', '.join(DE_STARTS)}")
-    if d.stop_rule not in DE_STOPS:
-        rd.fail("[de].stop_rule", f"{d.stop_rule!r} is not one of {', '.join(DE_STOPS)}")
+    if d.stop_rule not in DE_STOP_RULES:
+        rd.fail("[de].stop_rule", f"{d.stop_rule!r} is not one of {', '.join(DE_STOP_RULES)}")
 
 
 # --------------------------------------------------------------------------

@@ -76,7 +76,7 @@ DE_OBJECTIVES = ("auto", "smoothed", "raw")
 #: Allowed ``[de].start`` (method S): DE alone, or the Sun-vector start with DE as the fallback.
 DE_STARTS = ("de", "sun-vector")
 #: The DE stop rules (``[de].stop_rule``).
-DE_STOPS = ("auto", "stall", "collapse")
+DE_STOP_RULES = ("auto", "stall", "collapse")
 
 #: One line per estimable parameter (``[parameters]`` and ``[truth]``).
 PARAMETER_MEANINGS = {
@@ -198,10 +198,10 @@ CASE_KEYS = {
         Key("restarts", "integer >= 1", 4, "",
             "DE runs at most, the first included (1: no restart); strategy robust, stopping at the first "
             "run that reaches the noise floor"),
-        Key("min_generations", "integer", 100, "", "generations before the stop rule applies (robust)"),
+        Key("min_generations", "integer", 100, "", "generations before the collapse stop rule applies"),
         Key("stop_rule", "string", "auto", "",
             "stall: the best J stalled (tol, patience); collapse: stalled after min_generations and the "
-            "population's J within 1 % of their mean; auto: stall for published, collapse for robust", DE_STOPS),
+            "population's J within 1 % of their mean; auto: stall for published, collapse for robust", DE_STOP_RULES),
         Key("objective", "string", "auto", "",
             "what DE fits: the smoothed grid or the raw samples; auto: smoothed for published, raw for robust",
             DE_OBJECTIVES),

@@ -31,7 +31,13 @@ from workbench.core.sensors import (
 )
 from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import attitude_to_params, full_attitude_box, initial_quaternion, rotations_about
-from workbench.fit.noise_floor import ACCEPT_P, FloorTest, correlated_chi2_p_value, lag_autocorrelations
+from workbench.fit.noise_floor import (
+    ACCEPT_P,
+    FloorTest,
+    correlated_chi2_p_value,
+    lag_autocorrelations,
+    variance_factor,
+)
 from workbench.fit.results import FitResult, jsonable
 from workbench.fit.search import ROTATION_STEP_DEG, Minimum, final_estimate, fit_setup, search_minima
 from workbench.fit.statistics import (
@@ -48,7 +54,7 @@ from workbench.methods.solar import fix_dead_parameters, recovery_errors
 # --------------------------------------------------------------------------
 # the problem
 
-#: Loss-of-lock draws averaged by :meth:`GnssProblem.expected_axis_error`.
+#: Loss-of-lock draws averaged by :meth:`GnssProblem.axis_error_law`.
 EXPECTED_ERROR_DRAWS = 4
 #: Step of the deviance Hessian (visibility objective), as a fraction of each
 #: parameter's box width: 1e-5 gives the same sigmas to 1 % on the sample case.
@@ -109,6 +115,7 @@ class GnssProblem:
         self.axis_B = np.asarray(self.case.antenna_axis, dtype=float)
         self.half_angle = math.radians(self.case.antenna_half_angle_deg)
         self.sigma_axis = math.nan
+        self.axis_variance_factor = 1.0
         self._eps = max(self.case.loss_of_lock, 1e-3)
         self._width = math.radians(self.case.edge_width_deg)
 
@@ -274,7 +281,7 @@ class GnssProblem:
         """
         r = self.axis_residuals(self.zeta(np.atleast_2d(x)))[0]
         floor, rho = self.axis_error_law(x)
-        self.sigma_axis = floor
+        self.sigma_axis, self.axis_variance_factor = floor, variance_factor(rho)
         chi2_sum = axis_chi2_sum(float(r @ r), floor)
         dof = max(2 * int(self.valid.sum()) - self.pmap.n_free, 1)
         return FloorTest(chi2_sum=chi2_sum, dof=dof, noise_dof=math.inf,
@@ -387,7 +394,11 @@ class GnssResult(FitResult):
     axis_noise_rad : float
         Expected error of the per-epoch axis estimates on this geometry,
         rad: the noise floor of the axis residual
-        (:meth:`GnssProblem.expected_axis_error`).
+        (:meth:`GnssProblem.axis_error_law`).
+    axis_variance_factor : float
+        ``c = 1 + 2 sum rho_k^2`` of the axis estimates' lag correlations: the
+        noise-floor test compares ``chi2_sum / c`` with ``chi2(dof / c)``
+        (:func:`workbench.fit.noise_floor.correlated_chi2_p_value`).
     misclassified : float
         Fraction of the usable satellite-epochs the fitted attitude gets wrong.
     """
@@ -395,6 +406,7 @@ class GnssResult(FitResult):
     axis_model_O: np.ndarray
     axis_fit: np.ndarray
     axis_noise_rad: float
+    axis_variance_factor: float = 1.0
     misclassified: float = float("nan")
     #: How the covariance was estimated (the problem's :attr:`GnssProblem.sigma_method` at
     #: the end of this fit: a later fit of the same problem may change the problem's).
@@ -414,6 +426,7 @@ class GnssResult(FitResult):
             "misclassified_fraction": self.misclassified,
             # the noise floor of the axis residual
             "axis_expected_error_deg": math.degrees(float(self.axis_noise_rad)),
+            "axis_variance_factor": float(self.axis_variance_factor),
             "axis_series": {"t_s": p.t_obs.tolist(), "estimate_O": p.eta.tolist(),
                             "fit_O": self.axis_fit.tolist(), "valid": p.valid.tolist(),
                             "n_tracked": p.tracked.sum(axis=1).tolist()},
@@ -441,12 +454,15 @@ def axis_chi2_sum(sum_sq, sigma_axis):
     return sum_sq / (0.5 * max(sigma_axis, 1e-9) ** 2)
 
 
-def gnss_candidate(problem, x, source, sigma_axis=None):
+def gnss_candidate(problem, x, source, sigma_axis=None, variance=1.0):
     """A :class:`~workbench.fit.ambiguity.Candidate` of the ambiguity report at ``x``.
 
     ``chi2``: for the axis objective :func:`axis_chi2_sum` of ``J`` with
     ``sigma_axis``, the expected axis error of the best fit (default
-    :attr:`GnssProblem.sigma_axis`, that of the last noise-floor test); for
+    :attr:`GnssProblem.sigma_axis`, that of the last noise-floor test), over
+    the variance factor ``c`` of correlated axis errors (``variance``; a
+    Delta chi-square of correlated residuals is ``c`` times that of as many
+    independent ones, :func:`~workbench.fit.noise_floor.correlated_chi2_p_value`); for
     the visibility objective the deviance ``J = -2 log L`` itself. The kept
     direction is the antenna axis in the orbital frame at the log epochs
     (``antenna_axis_O``).
@@ -456,7 +472,7 @@ def gnss_candidate(problem, x, source, sigma_axis=None):
     zeta = problem.zeta(x[None, :])
     J = float(problem.objective(x[None, :])[0])
     if problem.objective_kind == "axis":
-        chi2 = axis_chi2_sum(J, sigma_axis) if math.isfinite(sigma_axis) else math.nan
+        chi2 = axis_chi2_sum(J, sigma_axis) / variance if math.isfinite(sigma_axis) else math.nan
     else:
         chi2 = J
     q, w = problem.histories(x[None, :])
@@ -465,16 +481,18 @@ def gnss_candidate(problem, x, source, sigma_axis=None):
                      values={n: v[n] for n in problem.pmap.free}, kept={"antenna_axis_O": zeta[0]})
 
 
-def gnss_ambiguities(problem, x, minima, sigma_axis=None):
+def gnss_ambiguities(problem, x, minima, sigma_axis=None, variance=1.0):
     """The ambiguity report of a method-G fit at ``x``: its exact twin
     (:func:`axis_twin`, already among ``minima``) and the other distinct
-    minima, every chi-square with the expected axis error ``sigma_axis`` of
-    the fit at ``x`` (default :attr:`GnssProblem.sigma_axis`)."""
+    minima, every chi-square with the expected axis error ``sigma_axis`` and
+    the variance factor ``variance`` of the fit at ``x`` (default
+    :attr:`GnssProblem.sigma_axis`; :func:`gnss_candidate`)."""
     sigma_axis = problem.sigma_axis if sigma_axis is None else sigma_axis
-    best = gnss_candidate(problem, x, "best", sigma_axis)
+    best = gnss_candidate(problem, x, "best", sigma_axis, variance)
     noise = ("expected axis error of the fit (parametric bootstrap), shared by two components per epoch"
              if problem.objective_kind == "axis" else "none: the deviance is -2 log L")
-    return ambiguity_report(best, [gnss_candidate(problem, m.x, m.source, sigma_axis) for m in minima[1:]],
+    return ambiguity_report(best, [gnss_candidate(problem, m.x, m.source, sigma_axis, variance)
+                                   for m in minima[1:]],
                             noise=noise)
 
 
@@ -494,7 +512,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     itself (:meth:`GnssProblem._deviance`). Then, as for method S: the best
     solution turned about the antenna axis at t0 in 30 deg steps, each
     polished; restarts until the axis residual reaches the estimator's
-    expected error (:meth:`GnssProblem.expected_axis_error`); a final polish and the
+    expected error (:meth:`GnssProblem.axis_error_law`); a final polish and the
     covariance of :meth:`GnssProblem.estimate_covariance`.
 
     Parameters and return as :func:`workbench.methods.solar.reconstruct_solar`
@@ -511,7 +529,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     x, res, final = est.x, est.res, est.final
     # the expected axis error of the final estimate (its noise-floor test set it;
     # the twin's test below sets the problem's again)
-    sigma_axis = problem.sigma_axis
+    sigma_axis, variance = problem.sigma_axis, problem.axis_variance_factor
     twin_note = (" [exact twin: 180 deg about the antenna axis with the rates across it "
                  "reversed; no data on this axis can tell them apart]")
     minima = [final] + [m for m in search.minima[1:] if not _is_axis_twin(problem, final, m)]
@@ -519,7 +537,7 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
     if xt is not None:
         minima.insert(1, gnss_minimum(problem, xt, "the best solution turned 180 deg about the antenna axis"
                                       + twin_note))
-    ambiguities = None if cancel.is_set() else gnss_ambiguities(problem, x, minima, sigma_axis)
+    ambiguities = None if cancel.is_set() else gnss_ambiguities(problem, x, minima, sigma_axis, variance)
     evaluations = problem.evaluations - ev0
     q, w = problem.histories(x[None, :])
     zeta = problem.zeta(x[None, :])[0]
@@ -544,7 +562,8 @@ def reconstruct_gnss(case, log=None, on_generation=None, cancel=None, problem=No
         message=message, problem=problem, ambiguities=ambiguities,
         floor_p=final.p, floor_dof=final.dof, floor_noise_dof=final.noise_dof,
         axis_model_O=antenna_axis_orbital(q[0], problem.axis_B), axis_fit=zeta,
-        axis_noise_rad=float(sigma_axis), misclassified=problem.misclassified(x),
+        axis_noise_rad=float(sigma_axis), axis_variance_factor=float(variance),
+        misclassified=problem.misclassified(x),
         sigma_method=problem.sigma_method)
 
 

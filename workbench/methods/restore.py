@@ -253,9 +253,13 @@ def _restore_gnss(case, telemetry, d):
     x, common = _common(d, problem)
     # the noise floor of the axis residual as the fit measured it (a bootstrap)
     problem.sigma_axis = math.radians(d.number("axis_expected_error_deg"))
+    # older results have none: their test assumed independent axis errors
+    if "axis_variance_factor" in d.doc:
+        problem.axis_variance_factor = d.number("axis_variance_factor")
     return GnssResult(
         **common, axis_model_O=antenna_axis_orbital(common["q"], problem.axis_B),
         axis_fit=problem.zeta(x[None, :])[0], axis_noise_rad=float(problem.sigma_axis),
+        axis_variance_factor=float(problem.axis_variance_factor),
         misclassified=d.number("misclassified_fraction"),
         # older results have none
         sigma_method=d.text("sigma_method") if "sigma_method" in d.doc else "")

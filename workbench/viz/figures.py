@@ -859,7 +859,7 @@ def sun_vector_figures(t, estimate, sigma_deg, angle_deg, t_grid, model_grid, wi
                       name="angle between estimate and fit")
     band = fa.scatter(tm, sigma_deg, size=4, marker="triangle", color="#7f7f7f", legend_label="1-sigma",
                       name="estimate 1-sigma")
-    fa.add_tools(HoverTool(renderers=[dots, band], tooltips=[("time", "@x{0.0} min"), ("angle", "@y{0.00} deg")]))
+    _time_hover(fa, "angle", "deg", "0.00", renderers=[dots, band])
     _legend_outside(fa, "below", "horizontal")
     return fc, fa
 
