@@ -698,15 +698,14 @@ def test_axis_floor_test_carries_the_correlation_of_consecutive_axis_estimates()
     from workbench.fit.noise_floor import chi2_p_value, correlated_chi2_p_value
     from workbench.methods.gnss import build_gnss_problem
     case = load_case(DEMO)
-    rho1 = {}
+    rho1, tests = {}, {}
     for estimator in ("lsq", "cone"):
         pr = build_gnss_problem(case, estimator=estimator)
         x = pr.pmap.vector(case.truth)
         _, rho = pr.axis_error_law(x)
         rho1[estimator] = rho[0]
-        t = pr.axis_floor_test(x)
+        t = tests[estimator] = pr.axis_floor_test(x)
         assert t.p_value == pytest.approx(correlated_chi2_p_value(t.chi2_sum, t.dof, rho), rel=1e-12)
     assert rho1["lsq"] > 0.15 and abs(rho1["cone"]) < 0.1
-    pr = build_gnss_problem(case, estimator="lsq")
-    t = pr.axis_floor_test(pr.pmap.vector(case.truth))
+    t = tests["lsq"]
     assert t.p_value != pytest.approx(chi2_p_value(t.chi2_sum, t.dof), rel=1e-3)
