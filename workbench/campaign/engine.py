@@ -27,6 +27,7 @@ from workbench.campaign.draws import draw_initial_state
 from workbench.campaign.store import CampaignWriter, campaign_meta, parts_folder, read_results, write_results
 from workbench.campaign.studies import check_variants, study_case, study_for
 from workbench.core.errors import InputError
+from workbench.io.case import DESettings
 
 
 def run_one(case, run, seed, variants=None, noise_sigma=0.0, study=None):
@@ -203,8 +204,8 @@ class _Plan:
 
 
 def _search_start(meta):
-    """``[de].start`` of the case a campaign's metadata holds (``"de"``: older files, or none saved)."""
-    return ((meta.get("case") or {}).get("de") or {}).get("start", "de")
+    """``[de].start`` of the case a campaign's metadata holds (the default: older files, or none saved)."""
+    return ((meta.get("case") or {}).get("de") or {}).get("start", DESettings.start)
 
 
 def _plan(case, runs, out, variants, seed, noise_sigma):
