@@ -4,7 +4,8 @@ Draws truths uniformly inside the published search box (``docs/design.md``, sect
 angles 0..360 deg, rates +-2 deg/s per axis, lambda 0.7..1.5, mu -0.5..0.5,
 A 0..1, p -100..100 A s/kg; only physical inertia), simulates the sample
 case's telemetry for each (0.01 A noise, 60 s sampling) and fits it with the
-case's default settings. Two verdicts per truth:
+case's default settings (``--start de``: the DE search alone instead of the
+Sun-vector start). Two verdicts per truth:
 
 * ``fixed``: the recovery tolerances of the sample case: rates within
   0.005 deg/s, attitude at t0 within 1 deg, lambda and mu within 0.02.
@@ -69,8 +70,10 @@ def verdicts(res, truth, q0_true):
     return err, fixed, sigma_ok, max(z.values()), 3 * math.degrees(s_rate)
 
 
-def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True):
+def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True, start=None):
     base = load_case(case_path)
+    if start is not None:
+        base.de.start = start
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(n_truths):
@@ -89,6 +92,7 @@ def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True):
         rows.append(dict(truth=i, w_norm_deg_s=wn, fixed=fixed, sigma=sigma_ok,
                          floor=res.floor_reached, chi2=res.chi2, zmax=zmax,
                          rate_3sigma_deg_s=rate3s, generations=res.generations, wall_s=wall,
+                         evaluations=res.evaluations, search_path=res.search_path,
                          **{k: v for k, v in err.items()}))
         if out:
             pd.DataFrame(rows).to_csv(out, index=False)
@@ -97,7 +101,8 @@ def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True):
                   f"sigma {'ok ' if sigma_ok else 'MISS'} floor {'reached' if res.floor_reached else 'NOT reached'} "
                   f"chi2 {res.chi2:8.2f} att {err['attitude_deg']:7.2f} deg rate {err['rate_deg_s']:.4f} "
                   f"(3 sigma {rate3s:.4f}) deg/s lambda {err['lambda']:.3f} mu {err['mu']:.3f} "
-                  f"max|err/sigma| {zmax:.1f} {res.generations} gens {wall:.0f} s", flush=True)
+                  f"max|err/sigma| {zmax:.1f} {res.generations} gens {res.evaluations} evaluations "
+                  f"{wall:.1f} s, {res.search_path}", flush=True)
     if rows:
         summarise(pd.DataFrame(rows))
     return rows
@@ -114,6 +119,10 @@ def summarise(df):
               f"(floor not reached) {int((~misses.floor).sum())}/{len(misses)}; "
               f"recovered but flagged {int((d.sigma & ~d.floor).sum())}; "
               f"mean wall {d.wall_s.mean():.1f} s, max {d.wall_s.max():.0f} s")
+        if "search_path" in d:
+            paths = ", ".join(f"{k}: {v}" for k, v in d.search_path.value_counts().items())
+            print(f"  search paths: {paths}; evaluations median {d.evaluations.median():.0f}, "
+                  f"max {d.evaluations.max():.0f}")
 
 
 if __name__ == "__main__":
@@ -125,10 +134,11 @@ if __name__ == "__main__":
     ap.add_argument("--first", type=int, default=0,
                     help="skip the truths before this index (split a study into parts)")
     ap.add_argument("--case", default=str(ROOT / "data" / "aist-like" / "case.toml"))
+    ap.add_argument("--start", choices=("de", "sun-vector"), help="[de].start (default: the case's)")
     ap.add_argument("--summarise", nargs="+", metavar="CSV",
                     help="only print the totals of earlier runs' CSV files")
     a = ap.parse_args()
     if a.summarise:
         summarise(pd.concat([pd.read_csv(f) for f in a.summarise]).drop_duplicates("truth"))
         sys.exit(0)
-    run(a.truths, a.seed, a.case, a.noise, out=a.out, first=a.first)
+    run(a.truths, a.seed, a.case, a.noise, out=a.out, first=a.first, start=a.start)

@@ -1,11 +1,13 @@
-"""Benchmark of the Sun-vector start of method S against the default DE search.
+"""Benchmark of the Sun-vector start of method S against the DE search alone.
 
-Reconstructs the sample case ``data/aist-like`` twice in one run, with
-``[de] start = "de"`` (the default) and ``"sun-vector"``, after a warm-up fit
-(numba compilation and caches), and prints side by side: search path, wall
-time, CPU time of the process, model evaluations, DE generations, reduced
-chi-square and p-value of the noise-floor test, and the largest difference
-between the two estimates in units of the DE fit's sigmas.
+Reconstructs the sample case ``data/aist-like`` in one run with
+``[de] start = "sun-vector"`` (the default) and ``"de"`` (the DE search
+alone, the published way and the former default), each ``--repeat`` times
+after a warm-up fit (numba compilation and caches), and prints side by
+side: search path, wall time (median and fastest of the repeats), CPU time
+of the process, model evaluations, DE generations, reduced chi-square and
+p-value of the noise-floor test, and the largest difference between the two
+estimates in units of the DE fit's sigmas.
 
 Wall time on a shared machine includes time stolen by other jobs; the
 evaluations are the machine-independent measure.
@@ -16,7 +18,7 @@ alpha in [0, pi), the sample case's orbit, arc, panels and model parameters,
 currents simulated with 0.01 A noise, noise seed 100 + i) and prints for each
 the search path, evaluations, the noise-floor verdict and the errors at t0.
 
-Run: ``.venv/bin/python benchmarks/sun_vector_start.py [--out DIR] [--truths N]``
+Run: ``.venv/bin/python benchmarks/sun_vector_start.py [--out DIR] [--truths N] [--repeat K]``
 (``--out`` also writes ``sun_vector_start.txt`` and ``.json`` there).
 """
 
@@ -75,6 +77,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, help="directory for the text and JSON output")
     ap.add_argument("--truths", type=int, default=0, help="also fit this many random truths")
+    ap.add_argument("--repeat", type=int, default=3, help="fits of each start (median and fastest wall time)")
     args = ap.parse_args(argv)
     case = load_case(ROOT / "data" / "aist-like" / "case.toml")
     # warm-up: compile the kernels on a short run of both paths
@@ -85,15 +88,20 @@ def main(argv=None):
         reconstruct_solar(w)
     rows = {}
     for start in ("de", "sun-vector"):
-        r, wall, cpu = run(case, start)
-        rows[start] = {"search_path": r.search_path, "wall_s": wall, "cpu_s": cpu, "evaluations": r.evaluations,
+        runs = [run(case, start) for _ in range(max(args.repeat, 1))]
+        r = runs[0][0]
+        walls = sorted(w for _, w, _ in runs)
+        wall, cpu = float(np.median(walls)), float(np.median([c for _, _, c in runs]))
+        rows[start] = {"search_path": r.search_path, "wall_s": wall, "wall_s_fastest": walls[0], "cpu_s": cpu,
+                       "repeats": len(runs), "evaluations": r.evaluations,
                        "generations": r.generations, "chi2_reduced": r.chi2, "noise_floor_p": r.floor_p,
                        "noise_floor_reached": r.floor_reached, "values": r.values, "sigma": r.sigma}
     de, sv = rows["de"], rows["sun-vector"]
     diff = max(abs(sv["values"][n] - de["values"][n]) / de["sigma"][n] for n in de["sigma"])
     lines = [f"sample case data/aist-like, {os.cpu_count()} cores, Python {platform.python_version()}",
              f"{'[de] start':<24} {'de':>26} {'sun-vector':>26}"]
-    for key, fmt in (("search_path", "{}"), ("wall_s", "{:.2f}"), ("cpu_s", "{:.2f}"), ("evaluations", "{}"),
+    for key, fmt in (("search_path", "{}"), ("repeats", "{}"), ("wall_s", "{:.2f}"), ("wall_s_fastest", "{:.2f}"),
+                     ("cpu_s", "{:.2f}"), ("evaluations", "{}"),
                      ("generations", "{}"), ("chi2_reduced", "{:.3f}"), ("noise_floor_p", "{:.3g}"),
                      ("noise_floor_reached", "{}")):
         lines.append(f"{key:<24} {fmt.format(de[key]):>26} {fmt.format(sv[key]):>26}")

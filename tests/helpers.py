@@ -195,12 +195,12 @@ SAMPLE_CASE = ROOT / "data" / "aist-like" / "case.toml"
 
 
 def short_sample_case(tmp_path, population, max_generations, extra_de=""):
-    """The sample case with a small DE of one run written to ``tmp_path / "case.toml"``
-    (its telemetry file named by absolute path); returns the path. ``extra_de``:
-    more ``[de]`` lines, e.g. ``"min_generations = 0"``."""
+    """The sample case with a small DE of one run and no Sun-vector start written
+    to ``tmp_path / "case.toml"`` (its telemetry file named by absolute path);
+    returns the path. ``extra_de``: more ``[de]`` lines, e.g. ``"min_generations = 0"``."""
     text = SAMPLE_CASE.read_text()
     edits = [("population = 140", f"population = {population}"),
-             ("max_generations = 2000", f"max_generations = {max_generations}\nrestarts = 1"
+             ("max_generations = 2000", f"max_generations = {max_generations}\nrestarts = 1\nstart = \"de\""
                                         + (f"\n{extra_de}" if extra_de else "")),
              ('file = "telemetry.csv"', f'file = "{SAMPLE_CASE.parent / "telemetry.csv"}"')]
     for old, new in edits:

@@ -42,12 +42,12 @@ CHAIN_DEG = 0.01
 
 
 def _small_case_file(tmp):
-    """The sample case, cut to a 10-minute arc and a 5-generation DE without polish (seconds)."""
+    """The sample case, cut to a 10-minute arc and a 5-generation DE alone without polish (seconds)."""
     text = SAMPLE.read_text()
     for old, new in (("duration_s = 4080", "duration_s = 600"), ('albedo = "lambert"', 'albedo = "none"'),
                      ("population = 140", "population = 20"),
                      ("max_generations = 2000", 'max_generations = 5\nmin_generations = 0\nrestarts = 1\n'
-                                               'strategy = "published"'),
+                                               'strategy = "published"\nstart = "de"'),
                      ("patience = 30", "patience = 3"), ("polish = true", "polish = false"),
                      ('file = "telemetry.csv"', f'file = "{SAMPLE.parent / "telemetry.csv"}"')):
         assert old in text, old

@@ -78,12 +78,15 @@ def type_number(pg, label, value):
     box.press("Enter")
 
 
-def fast_settings(pg, **overrides):
-    """Type the small fit settings into the 'Fit settings' card."""
+def fast_settings(pg, start="de", **overrides):
+    """Type the small fit settings into the 'Fit settings' card; ``start``:
+    the method-S start (``"de"``: DE's generations, streamed; None: the default)."""
     open_card(pg, "3 · Fit settings")
     for label, value in {**FAST, **overrides}.items():
         type_number(pg, label, value)
     pg.get_by_label("Strategy", exact=True).select_option("published")
+    if start is not None:
+        pg.get_by_label("Start (method S)", exact=True).select_option(start)
     open_card(pg, "3 · Fit settings")  # fold it again
 
 

@@ -265,7 +265,8 @@ def test_a_method_s_result_shows_the_currents_sun_directions_against_the_fit(res
     names = [f.name for f in _figures(tab)]
     assert "wb-sun-vector" in names
     text = " ".join(_texts(tab))
-    assert "Sun direction in body axes" in text and "search path: differential evolution" in text
+    assert results["S"].search_path == "sun-vector"
+    assert "Sun direction in body axes" in text and "search path: sun-vector" in text
     assert "angle between estimate and fit" in text
     assert "wb-sun-vector" not in [f.name for f in _figures(_tab(results["G"]))]
 

@@ -50,7 +50,7 @@ CASE = ROOT / "data" / "aist-like" / "case.toml"
 
 #: Small fits (the DE budget is not what is tested here), set through the sidebar's widgets.
 FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patience": 8, "tol": 0.0,
-           "restarts": 1, "strategy": "published", "polish": True, "seed": 2}
+           "restarts": 1, "strategy": "published", "polish": True, "seed": 2, "start": "de"}
 SHORT_ARC = {"duration_s": 1200.0, "step_s": 20.0}
 
 
@@ -360,6 +360,7 @@ def fast_settings(pg, seed):
         box.fill(str(value))
         box.press("Enter")
     pg.get_by_label("Strategy", exact=True).select_option("published")
+    pg.get_by_label("Start (method S)", exact=True).select_option("de")     # DE's generations, streamed
     pg.get_by_text("3 · Fit settings").first.click()
 
 

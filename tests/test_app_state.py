@@ -30,6 +30,7 @@ from helpers import assert_same_parameters, set_fit_widgets
 from workbench.app import FitSession, ReconApp, bundled_cases
 from workbench.core.errors import InputError
 from workbench.io.case import load_case
+from workbench.methods import sun_vector_comparison
 from workbench.viz.scene import SceneData
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,7 +38,7 @@ CASE = ROOT / "data" / "aist-like" / "case.toml"
 
 #: Small, fast fit settings (the DE budget is not what is tested here).
 FAST_DE = {"population": 20, "max_generations": 25, "min_generations": 0, "patience": 8, "tol": 0.0,
-           "restarts": 1, "strategy": "published", "polish": False, "seed": 2}
+           "restarts": 1, "strategy": "published", "polish": False, "seed": 2, "start": "de"}
 SHORT_ARC = {"duration_s": 1200.0, "step_s": 20.0}
 
 
@@ -295,6 +296,18 @@ def test_the_sun_vector_start_is_offered_for_method_s_and_its_path_is_shown(tele
     assert r.case.de.start == "sun-vector" and r.search_path.startswith("sun-vector")
     text = " ".join(str(o.object) for o in app.result_pane.select(pn.pane.Markdown))
     assert f"search path: {r.search_path}" in text
+    # the Fit tab drew the Sun directions of the data against the run's best
+    # (truth: the same estimates the Result tab computes from the result)
+    tab = app.fit_tab
+    assert tab.sun_heading.visible
+    figs = [pane.object for pane in tab.sun_pane.objects]
+    assert figs[0].name == "wb-live-sun-vector"
+    c = sun_vector_comparison(r)
+    live = {g.name: g.data_source.data for f in figs for g in f.renderers}
+    np.testing.assert_allclose(live["x estimate"]["x"], c.t / 60.0)
+    for i, n in enumerate("xyz"):
+        np.testing.assert_allclose(live[f"{n} estimate"]["y"], c.estimate[:, i])
+    assert len(live["x fit"]["x"]) == len(r.t)
     assert not ReconApp(case_name="gnss-demo").w_start.visible
 
 

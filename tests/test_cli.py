@@ -30,6 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data" / "aist-like" / "case.toml"
 #: One DE generation of five members, no restart: seconds, not minutes.
 TINY = ("--max-generations", "1", "--population", "5", "--restarts", "0", "--quiet")
+#: The same for method S, whose Sun-vector start would need no DE at all.
+TINY_DE = (*TINY, "--start", "de")
 
 
 def run(capsys, *argv):
@@ -202,6 +204,19 @@ def test_search_options_set_the_case(tmp_path, no_fit):
     assert (de.population, de.max_generations, de.restarts, de.seed) == (7, 3, 1, 9)
 
 
+def test_the_start_option_sets_the_case_and_a_bad_one_is_named(tmp_path, capsys, no_fit):
+    with pytest.raises(FitStarted):
+        main(["reconstruct", str(SAMPLE), "--start", "de", "--out", str(tmp_path / "r.json")])
+    assert no_fit[0].de.start == "de"
+    with pytest.raises(SystemExit) as e:        # argparse's own refusal of a choice
+        main(["reconstruct", str(SAMPLE), "--start", "sunvector", "--out", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--start" in err and "sun-vector" in err, err
+    rc, out, err = run(capsys, "reconstruct", "birds-uguisu", "--start", "de", "--out", tmp_path / "r.json")
+    assert rc == 2 and len(err) == 1 and err[0].startswith("workbench: error: --start de: "), err
+    assert len(no_fit) == 1
+
+
 def test_search_options_set_the_free_tumblers_own_keys(tmp_path, no_fit):
     # truth: the free tumbler's reader of [tumbler] (the bundled case gives restarts and seed there)
     with pytest.raises(FitStarted):
@@ -225,7 +240,7 @@ def test_a_fit_above_the_noise_floor_exits_3_and_writes_its_result(tmp_path, cap
     # minimum: the result's own verdict is "not reached"
     case = sample_case_file(tmp_path, strategy="published", polish=False)
     out, hist = tmp_path / "r.json", tmp_path / "attitude.csv"
-    rc, stdout, err = run(capsys, "reconstruct", case, *TINY, "--out", out, "--history", hist)
+    rc, stdout, err = run(capsys, "reconstruct", case, *TINY_DE, "--out", out, "--history", hist)
     doc = json.loads(out.read_text())
     assert doc["noise_floor_reached"] is False and doc["noise_floor_p"] < doc["noise_floor_level"]
     assert doc["generations"] == 1 and doc["case"]["de"]["restarts"] == 1
@@ -250,7 +265,7 @@ def test_a_fit_at_the_noise_floor_exits_0(tmp_path, capsys):
     case = tmp_path / "case.toml"
     case.write_text(tomli_w.dumps(doc))
     out = tmp_path / "r.json"
-    rc, stdout, err = run(capsys, "reconstruct", case, *TINY, "--out", out)
+    rc, stdout, err = run(capsys, "reconstruct", case, *TINY_DE, "--out", out)
     result = json.loads(out.read_text())
     assert result["noise_floor_reached"] is True and result["noise_floor_p"] >= result["noise_floor_level"]
     assert rc == 0 and err == []

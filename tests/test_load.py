@@ -39,7 +39,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Sessions at once, and rounds of them (the full test: 5 and 2).
 N_SESSIONS = int(os.environ.get("WORKBENCH_LOAD_SESSIONS", "2"))
 N_ROUNDS = int(os.environ.get("WORKBENCH_LOAD_ROUNDS", "1"))
-#: Short fits: each must only finish (any verdict), so that the results can be
+#: Short fits (the default Sun-vector start; DE, if it falls back, of 40
+#: generations): each must only finish (any verdict), so that the results can be
 #: compared with the library's own fits of the same settings.
 SETTINGS = {"Max generations": 40}
 
@@ -77,7 +78,7 @@ def prepare(browser, url, path, seed):
     pg = ctx.new_page()
     open_app(pg, url)
     upload(pg, path, re.compile(re.escape(path.name) + r": 69 samples"))
-    fast_settings(pg, Seed=seed, **SETTINGS)
+    fast_settings(pg, start=None, Seed=seed, **SETTINGS)      # the default start: each fit in seconds
     return ctx, pg
 
 

@@ -37,6 +37,14 @@ def fit(case):
     return reconstruct(case)
 
 
+@pytest.fixture(scope="module")
+def de_fit(case):
+    """A small DE search alone (``[de] start = "de"``): a history and several minima."""
+    small = case.replace()
+    small.de.start, small.de.population, small.de.max_generations, small.de.restarts = "de", 20, 15, 1
+    return reconstruct(small)
+
+
 def test_sample_case_truth_is_recovered(case, fit):
     # recovery tolerances: rates 0.005 deg/s, attitude at t0 1 deg,
     # lambda and mu 0.02, every estimated parameter within 3 of its own sigma
@@ -51,7 +59,7 @@ def test_sample_case_truth_is_recovered(case, fit):
     assert fit.floor_reached and fit.floor_p >= ACCEPT_P
 
 
-def test_result_json_has_the_documented_fields(fit):
+def test_result_json_has_the_documented_fields(fit, de_fit):
     doc = fit.to_json()
     for key in ("parameters", "euler_deg", "q0", "omega0_deg_s", "omega_norm_deg_s", "J",
                 "n_points", "sigma_fit", "sigma_rel", "generations", "evaluations", "wall_s",
@@ -61,11 +69,13 @@ def test_result_json_has_the_documented_fields(fit):
     assert doc["parameters"]["k_a"] == {"value": 0.0, "unit": "1/kg", "fixed": True}
     assert doc["sigma_rel"] == pytest.approx(doc["sigma_fit"] / 0.95)
     assert doc["omega_norm_deg_s"] == pytest.approx(np.linalg.norm(doc["omega0_deg_s"]))
-    g = [h[0] for h in doc["history"]]
-    assert g == sorted(g) and len(g) == doc["generations"]
+    assert doc["search_path"] == "sun-vector" and doc["generations"] == 0 == len(doc["history"])
     json.dumps(doc, allow_nan=False)      # strictly valid JSON
+    de = de_fit.to_json()
+    g = [h[0] for h in de["history"]]
+    assert g == sorted(g) and len(g) == de["generations"] == 15
     # the runner-up minimum is reported with its J (docs/design.md, section 8)
-    assert doc["minima"] and doc["minima"][0]["J"] > doc["J"]
+    assert de["minima"] and de["minima"][0]["J"] > de["J"]
 
 
 def test_albedo_none_gives_worse_fit_and_biased_angles(case, fit):
@@ -131,7 +141,9 @@ def test_cancel_returns_the_best_so_far(case):
         if p.generation == 5:
             cancel.set()
 
-    res = reconstruct(case.replace(), on_generation=on_gen, cancel=cancel)
+    de = case.replace()
+    de.de.start = "de"
+    res = reconstruct(de, on_generation=on_gen, cancel=cancel)
     assert res.cancelled and res.generations == 5
     assert np.isfinite(res.J) and "cancelled" in res.message
 

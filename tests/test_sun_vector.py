@@ -123,10 +123,18 @@ def test_a_start_that_misses_the_noise_floor_falls_back_to_de_and_says_so():
     # a psi box short of the full turn: no scan about the Sun line (one polish per path)
     case.parameters["psi"] = Parameter("psi", bounds=(0.0, np.radians(350.0)))
     sim = simulate(case, seed=6, noise_sigma=0.01)
-    result = reconstruct_solar(case, telemetry=sim.telemetry())
+    seen = []
+    result = reconstruct_solar(case, telemetry=sim.telemetry(), on_generation=seen.append)
     assert not result.floor_reached
     assert result.search_path == "sun-vector, then differential evolution"
     assert result.generations > 0
+    # the progress names each stage, and DE's generations say they are the fallback
+    stages = [p.stage for p in seen]
+    first_de = stages.index("de")
+    assert stages[0].startswith("dynamics fitted to") and "sun-vector scan" in stages[:first_de]
+    assert all(p.fallback for p in seen[first_de:] if p.stage == "de")
+    assert not any(p.fallback for p in seen[:first_de])
+    assert sum(p.stage == "de" for p in seen) == result.generations
     assert f"search path: {result.search_path}" in format_result(result)
 
 
@@ -139,15 +147,15 @@ def test_bad_start_is_refused_naming_the_key():
 
 @pytest.mark.slow
 def test_sample_case_reaches_the_floor_with_few_evaluations_from_the_sun_vector():
-    # truth: the default DE search of the same case (it reaches the floor too)
+    # truth: the DE search alone of the same case (it reaches the floor too)
     case = load_case(SAMPLE)
-    sv = reconstruct_solar(case.replace(de=dataclasses.replace(case.de, start="sun-vector")))
-    de = reconstruct_solar(case)
+    sv = reconstruct_solar(case)
+    de = reconstruct_solar(case.replace(de=dataclasses.replace(case.de, start="de")))
     print(f"evaluations: sun-vector {sv.evaluations}, de {de.evaluations}")
     assert sv.search_path == "sun-vector" and sv.generations == 0
     assert de.search_path == "differential evolution"
     assert sv.floor_reached and de.floor_reached
-    assert 3 * sv.evaluations <= de.evaluations
+    assert 5 * sv.evaluations <= de.evaluations
     # the same minimum: within 3 sigma of each other in every parameter
     for n in de.names:
         assert abs(sv.values[n] - de.values[n]) < 3 * de.sigma[n], n

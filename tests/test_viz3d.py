@@ -49,7 +49,7 @@ def result():
     case = load_case(SAMPLE)
     de = case.de
     de.population, de.max_generations, de.min_generations = 20, 5, 0
-    de.restarts, de.polish = 1, False
+    de.restarts, de.polish, de.start = 1, False, "de"
     return reconstruct(case)
 
 
@@ -320,7 +320,7 @@ def test_app_wiring_live_best_result_and_time_player(server):
     # given a SessionView on the test server and a raw websocket client
     app = ReconApp()
     for w, v in ((app.w_population, 20), (app.w_max_gen, 5), (app.w_min_gen, 0), (app.w_restarts, 1),
-                 (app.w_polish, False), (app.w_strategy, "published")):
+                 (app.w_polish, False), (app.w_strategy, "published"), (app.w_start, "de")):
         w.value = v
     app.view3d.view = view = viz3d.SessionView(server)
     live = []

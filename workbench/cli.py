@@ -23,6 +23,7 @@ from workbench.core.errors import InputError
 from workbench.fit.noise_floor import ACCEPT_P, describe
 from workbench.io.atomic import write_json_atomic, write_text_atomic
 from workbench.io.case import PARAMETERS, check_de, load_case
+from workbench.io.case_keys import DE_STARTS
 from workbench.io.samples import sample_cases
 
 # The layers a command runs (methods, simulation, campaign, viz, app) are
@@ -98,6 +99,10 @@ def build_parser():
                    help="further DE runs at most after the first, >= 0 (0: one run); a run that "
                         "reaches the noise floor (free tumbler: agrees with an earlier one) ends the "
                         "search. Sets the case's restarts, which counts every run, to N + 1")
+    r.add_argument("--start", choices=DE_STARTS, default=None,
+                   help="method S: how the search starts (overrides [de].start): sun-vector, the Sun "
+                        "direction per lit sample fitted by the dynamics, with DE only when that misses "
+                        "the noise floor (the default); de, the DE search alone")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--aem", type=Path, default=None,
                    help="also write the attitude as a CCSDS AEM (KVN), relative to GCRS (the free tumbler: "
@@ -314,7 +319,7 @@ def format_result(result):
 #: ``reconstruct``'s search options: argument name -> option (each sets the
 #: case key of the same name, ``[de]`` or the free tumbler's ``[tumbler]``).
 SEARCH_OPTIONS = {"seed": "--seed", "population": "--population", "max_generations": "--max-generations",
-                  "restarts": "--restarts"}
+                  "restarts": "--restarts", "start": "--start"}
 
 
 def apply_search_options(case, args, tumbler):
@@ -331,6 +336,8 @@ def apply_search_options(case, args, tumbler):
         if given is None:
             continue
         value = given + 1 if key == "restarts" else given
+        if key == "start" and tumbler:
+            raise InputError("the free tumbler has no Sun-vector start: leave the option out", f"{option} {given}")
         if key == "restarts" and given < 0:
             raise InputError(f"must be >= 0 (the DE runs after the first), got {given}", f"{option} {given}")
         if key == "restarts" and given > 0 and not tumbler and case.de.strategy == "published":

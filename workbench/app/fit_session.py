@@ -36,11 +36,14 @@ from workbench.app.session_file import SavedTelemetry, read_session, write_sessi
 from workbench.core.constellations import load_constellations
 from workbench.core.errors import InputError
 from workbench.fit.results import attitude_history_csv
+from workbench.fit.sun_vector_start import sun_vector_series
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_to_dict, dump_case, load_case
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
 from workbench.methods.export import result_aem
 from workbench.methods.restore import restorable, restore_result
+from workbench.methods.solar import Problem as SolarProblem
+from workbench.methods.solar import compare_sun_vectors
 
 #: What a method's telemetry file is, for the message when a loaded file is not one.
 TELEMETRY_KINDS = {"gnss": "a tracked-satellite log (columns time, tracked)",
@@ -76,7 +79,7 @@ def _with_normals(case, telemetry):
 class Snapshot:
     """What the worker produced since the last :meth:`FitSession.drain`."""
 
-    __slots__ = ("history", "progress", "model", "problem", "finished", "status", "error", "result")
+    __slots__ = ("history", "progress", "model", "sun", "problem", "finished", "status", "error", "result")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -438,6 +441,8 @@ class FitSession(BackgroundJob):
             self._history = []
             self._progress = None
             self._model = None
+            self._sun = None
+            self._sun_series = None
             self._new_problem = None
             self._finished = False
             self._generation = 0
@@ -472,8 +477,16 @@ class FitSession(BackgroundJob):
     def _fit(self, case, telemetry, cancel):
         telemetry = _with_normals(case, telemetry)
         problem = methods.build_problem(case, telemetry)
+        series = None
+        if isinstance(problem, SolarProblem):
+            try:
+                # the Sun directions the lit panels give, drawn live against the current best's
+                series = sun_vector_series(problem)
+            except Exception:  # noqa: BLE001 - the live plot is optional
+                log.exception("live Sun-vector series failed")
         with self._lock:
             self._new_problem = problem
+            self._sun_series = series if series is not None and series.n else None
         self.problem = problem
         self.ping()
         if is_tumbler(case):
@@ -494,15 +507,18 @@ class FitSession(BackgroundJob):
             self._finished = True
 
     def _on_generation(self, p):
-        model = None
+        model = sun = None
         now = time.monotonic()
         problem = self.problem
-        if now - self._last_model_t >= MODEL_INTERVAL_S and problem is not None and p.best and \
-                getattr(problem, "objective_kind", None) is None:      # method S only
+        # every report of a stage other than DE's generations (a few per run): each moves the best
+        due = now - self._last_model_t >= MODEL_INTERVAL_S or p.stage != "de"
+        if due and isinstance(problem, SolarProblem) and p.best:
             self._last_model_t = now
             try:
                 x = problem.pmap.vector(p.best)
                 model = problem.grid_currents(x[None, :])[0]
+                if self._sun_series is not None:
+                    sun = compare_sun_vectors(problem, self._sun_series, x)
             except Exception:  # noqa: BLE001 - the live plot is optional
                 log.exception("live model currents failed")
         with self._lock:
@@ -512,16 +528,19 @@ class FitSession(BackgroundJob):
             self._progress = p
             if model is not None:
                 self._model = model
+            if sun is not None:
+                self._sun = sun
         self.ping()
 
     def drain(self):
         """Everything new since the last call (thread-safe)."""
         with self._lock:
-            snap = Snapshot(history=self._history, progress=self._progress, model=self._model,
+            snap = Snapshot(history=self._history, progress=self._progress, model=self._model, sun=self._sun,
                             problem=self._new_problem, finished=self._finished,
                             status=self.status, error=self.error, result=self.result)
             self._history = []
             self._model = None
+            self._sun = None
             self._new_problem = None
             self._finished = False
         return snap

@@ -6,7 +6,14 @@ import panel as pn
 from bokeh.models import ColumnDataSource
 
 from workbench.app.panes import best_html
-from workbench.viz.figures import CONVERGENCE_TITLES, convergence_figure, live_fit_data, live_fit_figure
+from workbench.viz.figures import (
+    CONVERGENCE_TITLES,
+    convergence_figure,
+    live_fit_data,
+    live_fit_figure,
+    sun_vector_data,
+    sun_vector_figures,
+)
 
 #: How a unit of J is written on the page.
 UNIT_TEXT = {"A^2": "A²"}
@@ -58,6 +65,10 @@ class LiveFitTab(pn.viewable.Viewer):
         self.n_stream_updates = 0
         self.live_problem = None   # the running fit's problem (method S: drawn live)
         self._live_source = None
+        self._sun_sources = None
+        self.sun_heading = pn.pane.Markdown(
+            "#### Sun direction in body axes: the lit panels' estimates vs the current best", visible=False)
+        self.sun_pane = pn.Column(sizing_mode="stretch_width")
         self._reset_pending = False
         conv = convergence_figure(source=self.conv_source, width=750, height=250)
         conv.sizing_mode = "stretch_width"
@@ -68,6 +79,7 @@ class LiveFitTab(pn.viewable.Viewer):
             pn.Row(pn.Column(pn.pane.Markdown("#### Current best parameters"), self.best_table, width=230),
                    pn.Column(self.live_heading, self.live_pane, sizing_mode="stretch_width"),
                    sizing_mode="stretch_width"),
+            self.sun_heading, self.sun_pane,
             sizing_mode="stretch_width")
 
     def __panel__(self):
@@ -83,6 +95,9 @@ class LiveFitTab(pn.viewable.Viewer):
         self.live_heading.visible = False
         self._live_source = None
         self.live_problem = None
+        self.sun_pane.objects = []
+        self.sun_heading.visible = False
+        self._sun_sources = None
 
     def started(self, per_stage, method, max_generations, runs):
         """The run is on; ``per_stage``: one convergence point per continuation stage.
@@ -124,9 +139,13 @@ class LiveFitTab(pn.viewable.Viewer):
             self.n_stream_updates += 1
         if snap.model is not None and self._live_source is not None:
             self._live_source.data = live_fit_data(pr.arc.t, snap.model)
+        if snap.sun is not None:
+            self._show_sun(snap.sun)
         p = snap.progress
         if p is not None:
             stage = {"de": "differential evolution"}.get(p.stage, p.stage)
+            if p.fallback:
+                stage += " (the Sun-vector start missed the noise floor)"
             step = f"generation **{p.generation}**"
             unit = UNIT_TEXT.get(self.J_unit, self.J_unit)
             J = f"best J = **{p.best_J:.5g}{' ' + unit if unit else ''}**"
@@ -145,6 +164,17 @@ class LiveFitTab(pn.viewable.Viewer):
                 f"**Run {p.restart + 1}** · {step} · {J} · "
                 f"**{p.evals_per_s:,.0f}** evaluations/s · elapsed **{p.elapsed_s:.1f} s**{left} · {stage}")
             self.best_table.object = best_html(p.best, free_names)
+
+    def _show_sun(self, comparison):
+        """Method S: the Sun directions of the data against the current best's (drawn once, then redrawn)."""
+        if self._sun_sources is None:
+            fc, fa, self._sun_sources = sun_vector_figures(comparison, width=750, height=200)
+            fc.name = "wb-live-sun-vector"
+            self.sun_pane.objects = [pn.pane.Bokeh(fc), pn.pane.Bokeh(fa)]
+            self.sun_heading.visible = True
+            return
+        for name, data in sun_vector_data(comparison).items():
+            self._sun_sources[name].data = data
 
     def stopping(self):
         self.bar.value = -1

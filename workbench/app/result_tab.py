@@ -170,7 +170,7 @@ class ResultTab(pn.viewable.Viewer):
         if c is None:
             return [pn.pane.Markdown("*No sample has three non-coplanar lit panels: the currents give no Sun "
                                      "direction of their own.*", styles={"font-size": "12px"})]
-        fc, fa = sun_vector_figures(c.t, c.estimate, c.sigma_deg, c.angle_deg, c.t_grid, c.model_grid)
+        fc, fa, _ = sun_vector_figures(c)
         fc.name = "wb-sun-vector"
         return [pn.pane.Markdown(f"### Sun direction in body axes ({len(c.t)} lit samples; search path: "
                                  f"{html.escape(r.search_path)})"), pn.pane.Bokeh(fc), pn.pane.Bokeh(fa)]

@@ -20,6 +20,7 @@ from workbench.app.config import STRATEGIES
 from workbench.app.fit_session import number
 from workbench.core.errors import InputError
 from workbench.io.case import ALBEDO_MODELS, ALBEDO_PROFILES, DE_STARTS, PARAMETERS, SHADOW_MODELS
+from workbench.io.case import DESettings as CaseDE
 
 PARAMETER_COLUMNS = ["parameter", "estimate", "value", "lower", "upper", "unit"]
 PANEL_COLUMNS = ["column", "nx", "ny", "nz", "Imax_A"]
@@ -46,7 +47,7 @@ class DESettings(param.Parameterized):
     restarts = _count("Restarts")
     seed = _count("Seed")
     strategy = param.Selector(default=STRATEGIES[0], objects=list(STRATEGIES), label="Strategy")
-    start = param.Selector(default=DE_STARTS[0], objects=list(DE_STARTS), label="Start (method S)")
+    start = param.Selector(default=CaseDE.start, objects=list(DE_STARTS), label="Start (method S)")
     polish = param.Boolean(default=False, label="Local polish (least squares)")
 
     KEYS = ("population", "max_generations", "min_generations", "patience", "F", "crossover", "tol",

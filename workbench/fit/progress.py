@@ -23,3 +23,6 @@ class Progress:
     #: order of ``Problem.pmap.free``, and its J (N,); None outside DE
     population: np.ndarray = None
     population_energies: np.ndarray = None
+    #: True for the DE search that runs after the Sun-vector start of method
+    #: S missed the noise floor
+    fallback: bool = False

@@ -189,10 +189,11 @@ def progress_reporter(problem, t_start, ev0, on_generation, state):
     return report
 
 
-def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_each=True):
+def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_each=True, until_floor=False):
     """The minima of the candidates ``cands`` (n, n_free), each polished
     (``polish_each``, else only wrapped into the box) and labelled ``source``
-    plus its turn about ``axis_name``; until ``cancel`` is set."""
+    plus its turn about ``axis_name``; until ``cancel`` is set, or, with
+    ``until_floor``, until one reaches the noise floor."""
     found = []
     for i, c in enumerate(cands):
         if cancel.is_set():
@@ -200,16 +201,20 @@ def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_eac
         xs = polish(problem, c)[0] if polish_each else wrap_free(problem.pmap, c)
         label = source + (f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
         found.append(minimum(problem, xs, label))
+        if until_floor and found[-1].at_floor:
+            break
     return found
 
 
 def start_minima(problem, x, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name, source,
-                 scan_stage):
+                 scan_stage, until_floor=False):
     """A :class:`Search` from one start ``x`` instead of DE runs: ``x`` turned
     by ``rotations(x)`` about ``axis_name``, each candidate polished (as after a
-    DE run of :func:`search_minima`), the distinct minima kept."""
+    DE run of :func:`search_minima`), the distinct minima kept; with
+    ``until_floor`` the turns stop at the first that reaches the noise floor
+    (``x`` itself first)."""
     report = progress_reporter(problem, t_start, ev0, on_generation, {"restart": 0, "generations": 0})
-    found = turned_minima(problem, rotations(x), minimum, cancel, source, axis_name)
+    found = turned_minima(problem, rotations(x), minimum, cancel, source, axis_name, until_floor=until_floor)
     if not found:
         found.append(minimum(problem, wrap_free(problem.pmap, x), source))
     minima: list = []

@@ -127,7 +127,7 @@ class DESettings:
     min_generations: int = 100
     stop_rule: str = "auto"
     objective: str = "auto"
-    start: str = "de"
+    start: str = "sun-vector"
 
 
 @dataclass

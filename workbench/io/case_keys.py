@@ -205,7 +205,7 @@ CASE_KEYS = {
         Key("objective", "string", "auto", "",
             "what DE fits: the smoothed grid or the raw samples; auto: smoothed for published, raw for robust",
             DE_OBJECTIVES),
-        Key("start", "string", "de", "",
+        Key("start", "string", "sun-vector", "",
             "method S: de, the DE search alone; sun-vector, the Sun direction per lit sample fitted by the "
             "dynamics, then polished on the currents, with the DE search only when that misses the noise floor",
             DE_STARTS),

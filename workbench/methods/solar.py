@@ -15,6 +15,7 @@ residual.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -39,6 +40,7 @@ from workbench.fit.search import (
     Minimum,
     final_estimate,
     fit_setup,
+    progress_reporter,
     search_minima,
     start_minima,
 )
@@ -764,6 +766,30 @@ class SunVectorComparison:
     model_grid: np.ndarray
 
 
+def compare_sun_vectors(problem, series, x):
+    """The Sun directions ``series`` the currents give, against those of the motion ``x`` (method S).
+
+    Parameters
+    ----------
+    problem : Problem
+    series : workbench.fit.sun_vector_start.SunSeries
+        :func:`~workbench.fit.sun_vector_start.sun_vector_series` of ``problem``.
+    x : ndarray (n_free,)
+
+    Returns
+    -------
+    SunVectorComparison
+    """
+    model = problem.sample_sun_B(x[None, :])[0][series.index]
+    cos = np.clip(np.sum(model * series.sun_B, axis=1), -1.0, 1.0)
+    q, _ = problem.histories(x[None, :])
+    return SunVectorComparison(
+        t=series.t, estimate=series.sun_B,
+        sigma_deg=np.degrees(np.sqrt(np.trace(series.cov, axis1=1, axis2=2))), model=model,
+        angle_deg=np.degrees(np.arccos(cos)), t_grid=np.asarray(problem.arc.t),
+        model_grid=rotate(attitude_matrix(q[0]), problem.arc.sun_O))
+
+
 def sun_vector_comparison(result):
     """The Sun directions the currents give, against those of the fitted motion (method S).
 
@@ -781,14 +807,7 @@ def sun_vector_comparison(result):
     series = sun_vector_series(problem)
     if series.n == 0:
         return None
-    x = problem.pmap.vector(result.values)
-    model = problem.sample_sun_B(x[None, :])[0][series.index]
-    cos = np.clip(np.sum(model * series.sun_B, axis=1), -1.0, 1.0)
-    return SunVectorComparison(
-        t=series.t, estimate=series.sun_B,
-        sigma_deg=np.degrees(np.sqrt(np.trace(series.cov, axis1=1, axis2=2))), model=model,
-        angle_deg=np.degrees(np.arccos(cos)), t_grid=np.asarray(result.t),
-        model_grid=rotate(attitude_matrix(result.q), problem.arc.sun_O))
+    return compare_sun_vectors(problem, series, problem.pmap.vector(result.values))
 
 
 def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
@@ -813,14 +832,22 @@ def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     if series.n < MIN_ESTIMATES:
         return None, SEARCH_PATHS["no-sun"]
     x, _ = fit_sun_series(problem, series, cancel)
+    report = progress_reporter(problem, t_start, ev0, on_generation, {"restart": 0, "generations": 0})
+    report(f"dynamics fitted to {series.n} Sun directions", x, float(problem.objective(x[None, :])[0]))
     search = start_minima(problem, x, t_start, ev0, on_generation, cancel, solar_minimum,
                           lambda v: sun_line_rotations(problem, v), "the Sun line",
-                          f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan")
+                          f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan",
+                          until_floor=True)
     est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
                          label=", polished on raw samples")
     if est.final.at_floor or cancel.is_set():
         return est, SEARCH_PATHS["sun-vector"]
     return None, SEARCH_PATHS["fallback"]
+
+
+def _marked_fallback(on_generation):
+    """``on_generation`` with each :class:`~workbench.fit.progress.Progress` marked as the DE fallback."""
+    return lambda p: on_generation(dataclasses.replace(p, fallback=True))
 
 
 def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, problem=None):
@@ -853,6 +880,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     if de.start == "sun-vector":
         est, path = sun_vector_estimate(problem, t_start, ev0, on_generation, cancel)
     if est is None:
+        if path == SEARCH_PATHS["fallback"] and on_generation is not None:
+            on_generation = _marked_fallback(on_generation)
         search = search_minima(problem, t_start, ev0, on_generation, cancel, solar_minimum,
                                lambda x: sun_line_rotations(problem, x), "the Sun line", "sun-line scan")
         est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",

@@ -23,6 +23,7 @@ from bokeh.models import (
     BasicTicker,
     ColumnDataSource,
     CustomJSTickFormatter,
+    DataRange1d,
     Div,
     HoverTool,
     LinearAxis,
@@ -834,34 +835,62 @@ def axis_figures(t, eta, valid, n_tracked, zeta=None, estimator="", width=860, h
     return fc, fn
 
 
-def sun_vector_figures(t, estimate, sigma_deg, angle_deg, t_grid, model_grid, width=860, height=240,
-                       stretch=True):
+#: The series of :func:`sun_vector_figures`, each a source of ``x`` (min) and ``y``.
+SUN_VECTOR_SERIES = ("x estimate", "y estimate", "z estimate", "x fit", "y fit", "z fit",
+                     "angle between estimate and fit", "estimate 1-sigma")
+
+
+def sun_vector_data(c):
+    """The data of each :data:`SUN_VECTOR_SERIES` of a
+    :class:`workbench.methods.solar.SunVectorComparison` ``c``: name -> ``{"x", "y"}``."""
+    tm, tg = list(_minutes(c.t)), list(_minutes(c.t_grid))
+    data = {}
+    for i, name in enumerate(("x", "y", "z")):
+        data[f"{name} estimate"] = {"x": tm, "y": list(c.estimate[:, i])}
+        data[f"{name} fit"] = {"x": tg, "y": list(c.model_grid[:, i])}
+    data["angle between estimate and fit"] = {"x": tm, "y": list(c.angle_deg)}
+    data["estimate 1-sigma"] = {"x": tm, "y": list(c.sigma_deg)}
+    return data
+
+
+def sun_vector_figures(c, width=860, height=240, stretch=True):
     """Sun direction in body axes: the currents' per-sample estimates (dots) and the fit (lines).
 
-    Returns the component figure and one of the angle between each estimate
-    and the fit beside the estimate's own 1-sigma (deg).
+    Parameters
+    ----------
+    c : workbench.methods.solar.SunVectorComparison
+
+    Returns
+    -------
+    fc, fa : bokeh figures
+        The components, and the angle between each estimate and the fit
+        beside the estimate's own 1-sigma (deg).
+    sources : dict
+        Name (:data:`SUN_VECTOR_SERIES`) -> ColumnDataSource: set their
+        ``data`` from :func:`sun_vector_data` to redraw (the live view).
     """
-    tm, tg = _minutes(t), _minutes(t_grid)
+    sources = {n: ColumnDataSource(d) for n, d in sun_vector_data(c).items()}
     fc = _figure(width, height, stretch, title="Sun direction in body axes: estimates from the lit panels "
                  "(dots) and the fitted motion (lines)", x_axis_label="time from start, min",
                  y_axis_label="component (unit vector)", y_range=(-1.1, 1.1), tools=TOOLS)
     for i, name in enumerate(("x", "y", "z")):
-        fc.scatter(tm, estimate[:, i], size=4, color=PANEL_COLORS[i], legend_label=name,
-                   name=f"{name} estimate")
-        fc.line(tg, model_grid[:, i], color=PANEL_COLORS[i], line_width=2, legend_label=name, name=f"{name} fit")
+        fc.scatter("x", "y", source=sources[f"{name} estimate"], size=4, color=PANEL_COLORS[i],
+                   legend_label=name, name=f"{name} estimate")
+        fc.line("x", "y", source=sources[f"{name} fit"], color=PANEL_COLORS[i], line_width=2,
+                legend_label=name, name=f"{name} fit")
     _time_hover(fc, "component", "")
     _legend_outside(fc)
-    top = float(np.nanmax(np.concatenate([angle_deg, sigma_deg]))) if len(t) else 1.0
+    # the end follows the data: a live fit's angles shrink as it converges
     fa = _figure(width, height, stretch, x_range=fc.x_range, x_axis_label="time from start, min",
-                 y_axis_label="angle, deg", y_range=Range1d(start=0.0, end=1.1 * top if top > 0 else 1.0),
+                 y_axis_label="angle, deg", y_range=DataRange1d(start=0.0),
                  title="angle between estimate and fit, and the estimate's 1-sigma", tools=TOOLS)
-    dots = fa.scatter(tm, angle_deg, size=4, color="#d62728", legend_label="estimate vs fit",
-                      name="angle between estimate and fit")
-    band = fa.scatter(tm, sigma_deg, size=4, marker="triangle", color="#7f7f7f", legend_label="1-sigma",
-                      name="estimate 1-sigma")
+    dots = fa.scatter("x", "y", source=sources["angle between estimate and fit"], size=4, color="#d62728",
+                      legend_label="estimate vs fit", name="angle between estimate and fit")
+    band = fa.scatter("x", "y", source=sources["estimate 1-sigma"], size=4, marker="triangle",
+                      color="#7f7f7f", legend_label="1-sigma", name="estimate 1-sigma")
     _time_hover(fa, "angle", "deg", "0.00", renderers=[dots, band])
     _legend_outside(fa, "below", "horizontal")
-    return fc, fa
+    return fc, fa, sources
 
 
 # --------------------------------------------------------------------------
