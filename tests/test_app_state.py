@@ -30,7 +30,7 @@ from helpers import assert_same_parameters, set_fit_widgets
 from workbench.app import FitSession, ReconApp, bundled_cases
 from workbench.core.errors import InputError
 from workbench.io.case import load_case
-from workbench.methods import sun_vector_comparison
+from workbench.methods import reconstruct, sun_vector_comparison
 from workbench.viz.scene import SceneData
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -308,6 +308,10 @@ def test_the_sun_vector_start_is_offered_for_method_s_and_its_path_is_shown(tele
     for i, n in enumerate("xyz"):
         np.testing.assert_allclose(live[f"{n} estimate"]["y"], c.estimate[:, i])
     assert len(live["x fit"]["x"]) == len(r.t)
+    # drawing live costs the fit nothing: the library's own fit of the same
+    # case and telemetry counts the same evaluations and ends at the same J
+    own = reconstruct(r.case, telemetry=app.session.telemetry)
+    assert (own.evaluations, own.J) == (r.evaluations, r.J)
     assert not ReconApp(case_name="gnss-demo").w_start.visible
 
 

@@ -514,6 +514,8 @@ class FitSession(BackgroundJob):
         due = now - self._last_model_t >= MODEL_INTERVAL_S or p.stage != "de"
         if due and isinstance(problem, SolarProblem) and p.best:
             self._last_model_t = now
+            # called in the fit's own thread: the drawing's model calls are not the fit's evaluations
+            evaluations = problem.evaluations
             try:
                 x = problem.pmap.vector(p.best)
                 model = problem.grid_currents(x[None, :])[0]
@@ -521,6 +523,8 @@ class FitSession(BackgroundJob):
                     sun = compare_sun_vectors(problem, self._sun_series, x)
             except Exception:  # noqa: BLE001 - the live plot is optional
                 log.exception("live model currents failed")
+            finally:
+                problem.evaluations = evaluations
         with self._lock:
             if p.stage == "de" or self.per_stage_progress:
                 self._generation += 1
