@@ -54,6 +54,7 @@ def small_case(shift_s):
     c = load_case(ROOT / "data" / "aist-like" / "case.toml")
     c = box_about_truth(c.replace(start=c.start + timedelta(seconds=shift_s)), HALF_BOX)
     c.de.population, c.de.max_generations, c.de.restarts, c.de.min_generations = 20, 40, 1, 0
+    c.de.start = "de"       # the DE run alone, as when the committed rows were made
     return c
 
 

@@ -8,7 +8,8 @@ simulated N times (``workbench.simulation.simulate``, 0.01 A noise, seeds
   covariance (``workbench.fit.search.final_estimate``, 40 evaluations on the
   raw samples) started at the truth: the local estimator whose covariance
   is reported, without the search;
-* ``--start search``: by the full default reconstruction (DE, restarts,
+* ``--start search``: by the full reconstruction with the DE search alone
+  (``[de] start = "de"``, as when the committed rows were made: DE, restarts,
   Sun-line scan, polish); a draw whose search ends in another minimum shows
   up as an outlier.
 
@@ -95,6 +96,7 @@ def solar_draw(args):
     """One method-S draw: the rows (one per free parameter) of its fit."""
     draw, seed, start = args
     case = load_case(SOLAR_CASE)
+    case.de.start = "de"        # --start search: the DE search alone (module docstring)
     sim = simulate(case, seed=seed + draw, noise_sigma=SOLAR_NOISE_A)
     tel = Telemetry(t_s=sim.t_s, currents=sim.currents, columns=sim.columns, epoch=sim.epoch,
                     source=f"draw {draw}")
@@ -163,7 +165,7 @@ def solar_summary(rows, draws, seed, wall, command):
     how = ("the library's final polish (`final_estimate`: 40 evaluations on the raw samples; again "
            "without the residuals the outlier test leaves out) started at the truth, and its covariance"
            if start == "truth" else
-           "the full default reconstruction (DE, restarts, Sun-line scan, polish)")
+           "the full reconstruction with the DE search alone (DE, restarts, Sun-line scan, polish)")
     first = [r for r in rows if r["parameter"] == rows[0]["parameter"]]
     k = int(first[0]["n_free"])
     d2 = np.array([r["mahalanobis"] for r in first])

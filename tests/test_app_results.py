@@ -72,11 +72,12 @@ class _Session:
 
 @pytest.fixture(scope="module")
 def results():
-    """A finished and a stopped method-S result (25-minute arc) and a method-G one."""
+    """A finished method-S result (25-minute arc, the default Sun-vector start), a
+    stopped one (DE alone) and a method-G one."""
     solar = _small(load_case(SOLAR_CASE).replace(duration_s=1500.0))
     stop = threading.Event()
-    stop.set()      # set before the start: the fit ends after its first generation
-    return {"S": reconstruct(solar), "S stopped": reconstruct(solar, cancel=stop),
+    stop.set()      # set before the start: the DE search ends after its first generation
+    return {"S": reconstruct(solar), "S stopped": reconstruct(_small(solar, start="de"), cancel=stop),
             "G": reconstruct(_small(load_case(GNSS_CASE)))}
 
 

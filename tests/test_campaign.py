@@ -11,6 +11,7 @@ the same rows, none lost and none duplicated.
 import dataclasses
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -254,6 +255,34 @@ def test_resume_refuses_other_settings(seeded, small_case_path, client):
     sv = case.replace(de=dataclasses.replace(case.de, start="sun-vector"))
     with pytest.raises(InputError, match=r"\[de\]\.start = 'de'"):
         run_campaign(sv, RUNS, seeded["out"], client=client, progress=False)
+
+
+def test_a_file_without_its_search_start_counts_as_made_by_de_alone(tmp_path, client):
+    # truth: the committed DE-only study, made before [de].start was recorded;
+    # the study case as committed starts from the Sun vector, so a resume must
+    # be refused before any run (a copy: nothing may touch the committed rows)
+    out = tmp_path / "mc-solar.parquet"
+    shutil.copy(ROOT / "benchmarks" / "results" / "mc-solar-400" / "mc-solar.parquet", out)
+    before = out.read_bytes()
+    case = load_case(ROOT / "data" / "aist-like" / "montecarlo.toml")
+    assert case.de.start == "sun-vector"
+    with pytest.raises(InputError, match=r"\[de\]\.start = 'de'"):
+        run_campaign(case, 400, out, client=client, progress=False)
+    assert out.read_bytes() == before
+
+
+def test_method_g_campaigns_resume_whatever_their_search_start(tmp_path, client):
+    # method G does not read [de].start: a file recorded with start "de" (the
+    # committed published-way study) resumes under today's default as a no-op
+    out = tmp_path / "published-gnss.parquet"
+    shutil.copy(ROOT / "benchmarks" / "results" / "published-way" / "published-gnss.parquet", out)
+    old, meta = read_results(out)
+    assert meta["case"]["de"]["start"] == "de"
+    case = load_case(ROOT / "data" / "gnss-demo" / "montecarlo.toml")
+    assert case.de.start == "sun-vector"
+    again = run_campaign(case, int(old.run.nunique()), out, variants=meta["variants"], client=client,
+                         progress=False)
+    assert len(again) == len(old)
 
 
 # --------------------------------------------------------------------------

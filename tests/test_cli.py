@@ -212,8 +212,9 @@ def test_the_start_option_sets_the_case_and_a_bad_one_is_named(tmp_path, capsys,
         main(["reconstruct", str(SAMPLE), "--start", "sunvector", "--out", str(tmp_path / "r.json")])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "--start" in err and "sun-vector" in err, err
-    rc, out, err = run(capsys, "reconstruct", "birds-uguisu", "--start", "de", "--out", tmp_path / "r.json")
-    assert rc == 2 and len(err) == 1 and err[0].startswith("workbench: error: --start de: "), err
+    for sample in ("birds-uguisu", "gnss-demo"):       # the free tumbler and method G have no such start
+        rc, out, err = run(capsys, "reconstruct", sample, "--start", "de", "--out", tmp_path / "r.json")
+        assert rc == 2 and len(err) == 1 and err[0].startswith("workbench: error: --start de: "), err
     assert len(no_fit) == 1
 
 

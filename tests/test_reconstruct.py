@@ -148,8 +148,10 @@ def test_cancel_returns_the_best_so_far(case):
     assert np.isfinite(res.J) and "cancelled" in res.message
 
 
-def test_fit_is_bit_for_bit_repeatable(case):
+@pytest.mark.parametrize("start", ["sun-vector", "de"])
+def test_fit_is_bit_for_bit_repeatable(case, start):
     small = case.replace()
+    small.de.start = start
     small.de.population = 20
     small.de.max_generations = 15
     small.de.restarts = 1

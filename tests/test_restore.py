@@ -22,6 +22,7 @@ def saved():
     """The sample case (its shadow has two edge samples) fitted by a 2-generation DE, and its JSON."""
     case = load_case(sample_case("aist-like"))
     case.de.population, case.de.max_generations, case.de.restarts, case.de.min_generations = 12, 2, 1, 0
+    case.de.start = "de"
     return case, json.loads(json.dumps(reconstruct(case).to_json()))
 
 

@@ -42,6 +42,7 @@ def case():
     c = load_case(sample_case("aist-like"))
     c = box_about_truth(c.replace(start=c.start + timedelta(seconds=START_SHIFT_S)), HALF_BOX)
     c.de.population, c.de.max_generations, c.de.restarts, c.de.min_generations = 20, 40, 1, 0
+    c.de.start = "de"       # the short DE run of benchmarks/robust_study.py
     return c
 
 

@@ -8,6 +8,7 @@ case for the number of model evaluations.
 
 import dataclasses
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from workbench.cli import format_result
 from workbench.core.errors import InputError
 from workbench.core.frames import attitude_matrix
 from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
-from workbench.fit.sun_vector_start import sun_vector_series
+from workbench.fit.sun_vector_start import rate_starts, sun_vector_series
 from workbench.io.case import Parameter, load_case
 from workbench.methods.solar import SEARCH_PATHS, build_problem, reconstruct_solar, sun_vector_comparison
 from workbench.simulation import simulate
@@ -136,6 +137,21 @@ def test_a_start_that_misses_the_noise_floor_falls_back_to_de_and_says_so():
     assert not any(p.fallback for p in seen[:first_de])
     assert sum(p.stage == "de" for p in seen) == result.generations
     assert f"search path: {result.search_path}" in format_result(result)
+
+
+@pytest.mark.parametrize("width_deg_s", [0.03, 0.05, 0.07, 0.1, 0.13, 0.17])
+def test_rate_boxes_of_a_fraction_of_the_grid_step_give_starts_inside_them(width_deg_s):
+    # truth: the box itself. Boxes about the truth of 0.4-2 of the kinematic
+    # grid's step (10 deg over the first window, about 0.08 deg/s here): a
+    # grid of whole steps from the lower bound once ran past the upper one,
+    # and the least-squares start there was refused
+    case = load_case(SAMPLE).replace(duration_s=600.0)
+    series = sun_vector_series(build_problem(case, simulate(case, seed=3, noise_sigma=0.01).telemetry()))
+    w = np.array([case.truth[n] for n in ("wx", "wy", "wz")])
+    half = np.radians(width_deg_s) / 2
+    box = SimpleNamespace(free=["wx", "wy", "wz"], lower=w - half, upper=w + half, fixed={})
+    omegas, _ = rate_starts(series, box)
+    assert len(omegas) >= 1 and np.all((omegas >= box.lower - 1e-12) & (omegas <= box.upper + 1e-12))
 
 
 def test_bad_start_is_refused_naming_the_key():

@@ -72,7 +72,8 @@ def test_the_wheel_carries_the_samples_and_the_app_and_imports_from_the_venv(ins
 def test_workbench_reconstruct_of_a_bundled_sample_equals_the_checkouts_run(installed):
     venv, outside = installed
     out = outside / "aist-like.json"
-    # a short search (60 generations) on both sides: what is compared is the arithmetic
+    # the default search (the Sun vector first; DE, if it runs, of 60 generations) on both
+    # sides: what is compared is the arithmetic
     _run([venv / "bin" / "workbench", "reconstruct", "aist-like", "--max-generations", "60", "--out", out,
           "--quiet"], cwd=outside, env=_environ(), ok=(0, 3))
     doc = json.loads(out.read_text())

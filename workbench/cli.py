@@ -244,8 +244,9 @@ class _ProgressLine:
         if self.tty and now - self.last < 0.1 and p.stage == "de":
             return
         self.last = now
+        stage = f"{p.stage} (fallback)" if p.fallback else p.stage
         line = (f"run {p.restart + 1} gen {p.generation:5d}  best J {p.best_J:.6g}{self.unit}  "
-                f"{p.evals_per_s:8.0f} evals/s  {p.elapsed_s:6.1f} s  {p.stage}")
+                f"{p.evals_per_s:8.0f} evals/s  {p.elapsed_s:6.1f} s  {stage}")
         sys.stderr.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
         sys.stderr.flush()
 
@@ -336,8 +337,8 @@ def apply_search_options(case, args, tumbler):
         if given is None:
             continue
         value = given + 1 if key == "restarts" else given
-        if key == "start" and tumbler:
-            raise InputError("the free tumbler has no Sun-vector start: leave the option out", f"{option} {given}")
+        if key == "start" and (tumbler or case.method != "solar"):
+            raise InputError("only method S has a Sun-vector start: leave the option out", f"{option} {given}")
         if key == "restarts" and given < 0:
             raise InputError(f"must be >= 0 (the DE runs after the first), got {given}", f"{option} {given}")
         if key == "restarts" and given > 0 and not tumbler and case.de.strategy == "published":

@@ -6,6 +6,7 @@ import panel as pn
 from bokeh.models import ColumnDataSource
 
 from workbench.app.panes import best_html
+from workbench.methods.solar import Problem as SolarProblem
 from workbench.viz.figures import (
     CONVERGENCE_TITLES,
     convergence_figure,
@@ -125,7 +126,11 @@ class LiveFitTab(pn.viewable.Viewer):
         self._reset_convergence()
         if snap.problem is not None:
             self.live_problem = snap.problem
-            self.progress.object = "**Differential evolution starting** ... the first generation follows."
+            if isinstance(snap.problem, SolarProblem) and snap.problem.case.de.start == "sun-vector":
+                self.progress.object = ("**Sun-vector start** ... the Sun directions of the lit panels are "
+                                        "fitted first; differential evolution only if that misses the noise floor.")
+            else:
+                self.progress.object = "**Differential evolution starting** ... the first generation follows."
         pr = self.live_problem
         if snap.model is not None and self._live_source is None and pr is not None:
             fig, self._live_source = live_fit_figure(pr.samples.t, pr.y_raw, pr.case.panel_columns,
@@ -146,12 +151,13 @@ class LiveFitTab(pn.viewable.Viewer):
             stage = {"de": "differential evolution"}.get(p.stage, p.stage)
             if p.fallback:
                 stage += " (the Sun-vector start missed the noise floor)"
-            step = f"generation **{p.generation}**"
+            # a stage before any DE generation (the Sun-vector start) has no generation to count
+            step = f"generation **{p.generation}** · " if p.stage == "de" or p.generation or per_stage else ""
             unit = UNIT_TEXT.get(self.J_unit, self.J_unit)
             J = f"best J = **{p.best_J:.5g}{' ' + unit if unit else ''}**"
             left = ""
             if per_stage:
-                step, stage = f"stage **{p.generation}**", f"arc continuation, {stage}"
+                step, stage = f"stage **{p.generation}** · ", f"arc continuation, {stage}"
                 self.bar.value = -1
             elif p.stage == "de":
                 t_left = time_left_s(p.generation, self._limit, p.elapsed_s)
@@ -161,7 +167,7 @@ class LiveFitTab(pn.viewable.Viewer):
             else:
                 self.bar.value = -1       # polishing: no count to show
             self.progress.object = (
-                f"**Run {p.restart + 1}** · {step} · {J} · "
+                f"**Run {p.restart + 1}** · {step}{J} · "
                 f"**{p.evals_per_s:,.0f}** evaluations/s · elapsed **{p.elapsed_s:.1f} s**{left} · {stage}")
             self.best_table.object = best_html(p.best, free_names)
 
@@ -191,6 +197,7 @@ class LiveFitTab(pn.viewable.Viewer):
         stop = ""
         if r.cancelled and stop_latency_s is not None:
             stop = f" (ended {stop_latency_s:.2f} s after Stop)"
+        path = " (the Sun-vector start: no DE needed)" if getattr(r, "search_path", "") == "sun-vector" else ""
         self.progress.object = (f"**{'Stopped' if r.cancelled else 'Finished'}** after {r.generations} "
-                                f"generations, {r.evaluations:,} evaluations, {r.wall_s:.1f} s{stop}: "
+                                f"generations{path}, {r.evaluations:,} evaluations, {r.wall_s:.1f} s{stop}: "
                                 f"{html.escape(r.message)}. See the **Result** tab.")

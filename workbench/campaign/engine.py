@@ -27,7 +27,6 @@ from workbench.campaign.draws import draw_initial_state
 from workbench.campaign.store import CampaignWriter, campaign_meta, parts_folder, read_results, write_results
 from workbench.campaign.studies import check_variants, study_case, study_for
 from workbench.core.errors import InputError
-from workbench.io.case import DESettings
 
 
 def run_one(case, run, seed, variants=None, noise_sigma=0.0, study=None):
@@ -203,9 +202,14 @@ class _Plan:
     done: int
 
 
+#: ``[de].start`` of a campaign file whose metadata does not record it: such
+#: files were made before the key existed, by the DE search alone.
+UNRECORDED_START = "de"
+
+
 def _search_start(meta):
-    """``[de].start`` of the case a campaign's metadata holds (the default: older files, or none saved)."""
-    return ((meta.get("case") or {}).get("de") or {}).get("start", DESettings.start)
+    """``[de].start`` of the case a campaign's metadata holds (:data:`UNRECORDED_START` if none)."""
+    return ((meta.get("case") or {}).get("de") or {}).get("start", UNRECORDED_START)
 
 
 def _plan(case, runs, out, variants, seed, noise_sigma):
@@ -230,10 +234,10 @@ def _plan(case, runs, out, variants, seed, noise_sigma):
                 raise InputError(f"was made with {k} = {old_meta.get(k)!r}, this campaign has "
                                  f"{meta[k]!r}: resume with the same settings or use another --out",
                                  str(out))
-        if _search_start(old_meta) != _search_start(meta):
-            # rows of one variant name must come from one search
+        if case.method == "solar" and _search_start(old_meta) != case.de.start:
+            # rows of one variant name must come from one search (only method S reads the key)
             raise InputError(f"was made with [de].start = {_search_start(old_meta)!r}, this campaign has "
-                             f"{_search_start(meta)!r}: resume with the same settings or use another --out",
+                             f"{case.de.start!r}: resume with the same settings or use another --out",
                              str(out))
         meta["variants"] = list(dict.fromkeys(old_meta.get("variants", []) + list(variants)))
         rows = old.to_dict("records")

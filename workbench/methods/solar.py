@@ -816,9 +816,11 @@ def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     The Sun directions in body axes per lit sample
     (:func:`workbench.fit.sun_vector_start.sun_vector_series`), the
     dynamics fitted to them (:func:`~workbench.fit.sun_vector_start.fit_sun_series`),
-    then the current model: the fit turned about the Sun line at t0 and
-    each turn polished (:func:`workbench.fit.search.start_minima`), the best
-    polished on the raw samples (:func:`workbench.fit.search.final_estimate`).
+    then the current model: the fit polished, then turned about the Sun
+    line at t0 and each turn polished until one reaches the noise floor
+    (:func:`workbench.fit.search.start_minima`), the best polished on the
+    raw samples (:func:`workbench.fit.search.final_estimate`). Reports the
+    stage of the dynamics fit to ``on_generation``.
 
     Returns
     -------
