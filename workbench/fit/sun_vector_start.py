@@ -219,8 +219,8 @@ def rate_starts(series, pmap, window_s=WINDOW_S, n_starts=N_STARTS):
     span = float(series.t[first[-1]] - series.t[first[0]])
     lo, hi = _rate_box(pmap)
     step = max(math.radians(GRID_TURN_DEG) / max(span, 1.0), float(np.max(hi - lo)) / GRID_MAX_PER_AXIS)
-    # both ends of each axis, no point outside the box (a narrow box: fewer points than one per step)
-    axes = [np.linspace(a, b, int(math.ceil((b - a) / step)) + 1) if b > a else np.array([a])
+    # whole steps from the lower bound; one that runs past the upper bound is put on it
+    axes = [np.unique(np.minimum(np.arange(a, b + 0.5 * step, step), b)) if b > a else np.array([a])
             for a, b in zip(lo, hi, strict=True)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     cost = np.empty(len(grid))
