@@ -36,7 +36,6 @@ from workbench.app.session_file import SavedTelemetry, read_session, write_sessi
 from workbench.core.constellations import load_constellations
 from workbench.core.errors import InputError
 from workbench.fit.results import attitude_history_csv
-from workbench.fit.sun_vector_start import sun_vector_series
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_to_dict, dump_case, load_case
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
@@ -481,7 +480,7 @@ class FitSession(BackgroundJob):
         if isinstance(problem, SolarProblem):
             try:
                 # the Sun directions the lit panels give, drawn live against the current best's
-                series = sun_vector_series(problem)
+                series = problem.sun_series()
             except Exception:  # noqa: BLE001 - the live plot is optional
                 log.exception("live Sun-vector series failed")
         with self._lock:

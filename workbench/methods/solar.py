@@ -133,6 +133,16 @@ class Problem:
     #: the raw-sample geometry with the Lambertian albedo terms (:meth:`omitted_currents`),
     #: prepared on first use; not copied by ``dataclasses.replace``
     lambert_samples: object = field(default=None, init=False, repr=False, compare=False)
+    #: the Sun directions of the lit samples (:meth:`sun_series`), computed on first use
+    sun_series_cache: object = field(default=None, init=False, repr=False, compare=False)
+
+    def sun_series(self):
+        """The Sun direction in body axes per lit raw sample
+        (:func:`workbench.fit.sun_vector_start.sun_vector_series`), computed once:
+        the fit's start, the live view and the Result tab read the same series."""
+        if self.sun_series_cache is None:
+            self.sun_series_cache = sun_vector_series(self)
+        return self.sun_series_cache
 
     @property
     def n_points(self):
@@ -804,7 +814,7 @@ def sun_vector_comparison(result):
         None when no sample has three non-coplanar lit normals.
     """
     problem = result.problem
-    series = sun_vector_series(problem)
+    series = problem.sun_series()
     if series.n == 0:
         return None
     return compare_sun_vectors(problem, series, problem.pmap.vector(result.values))
@@ -830,7 +840,7 @@ def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     path : str
         The ``search_path`` (:data:`SEARCH_PATHS`) the result will report.
     """
-    series = sun_vector_series(problem)
+    series = problem.sun_series()
     if series.n < MIN_ESTIMATES:
         return None, SEARCH_PATHS["no-sun"]
     x, _ = fit_sun_series(problem, series, cancel)
