@@ -16,9 +16,18 @@ Sun-vector start). Two verdicts per truth:
   between samples; their Cramer-Rao bound on the rates reaches 0.003-0.006
   deg/s, so no estimator can meet 0.005 deg/s on them.
 
+* ``joint``: the noise floor is reached and the error vector ``e`` of all
+  the estimated parameters lies inside the reported covariance's 3-sigma
+  region: ``e^T C^-1 e`` at most the 99.73 % point of chi-square with
+  ``n_free`` degrees of freedom (26.9 for 10). With honest sigmas 0.27 % of
+  fits miss it, where ``sigma``, a 3-sigma test of each of the 10 parameters
+  on its own, is missed by about 2.7 %.
+
 Prints one line per truth and the totals (overall and for |w| <= 1 deg/s,
 the published Monte Carlo range); every miss should be flagged by the
-result itself (noise floor not reached). ``--out FILE.csv`` keeps the rows.
+result itself (the noise floor not reached, or its sigmas not described by
+its sigma check, ``SolarResult.sigmas_described``). ``--out FILE.csv``
+keeps the rows.
 
     python benchmarks/recovery_study.py --truths 100 --seed 2026 --out recovery.csv
 
@@ -35,17 +44,28 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from workbench.core.frames import wrap_angle  # noqa: E402
+from workbench.fit.statistics import mahalanobis2 as normalised_error2  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
 from workbench.methods import reconstruct, recovery_errors  # noqa: E402
 from workbench.simulation import random_truth, simulate  # noqa: E402
 
 FIXED_TOL = {"rate_deg_s": 0.005, "attitude_deg": 1.0, "lambda": 0.02, "mu": 0.02}
+#: The two-sided 3-sigma level of one normal parameter, 0.9973.
+LEVEL_3SIGMA = 1.0 - 2.0 * stats.norm.sf(3.0)
+
+
+def mahalanobis2(res, truth):
+    """:func:`workbench.fit.statistics.mahalanobis2` of the result's errors (angles wrapped)."""
+    e = [float(wrap_angle(res.values[n] - truth[n])) if n in ("psi", "phi") else res.values[n] - truth[n]
+         for n in res.names]
+    return normalised_error2(e, [res.sigma[n] for n in res.names], res.correlation)
 
 
 def verdicts(res, truth, q0_true):
@@ -88,9 +108,13 @@ def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True, start
         res = reconstruct(case, telemetry=tel)
         wall = time.perf_counter() - t0
         err, fixed, sigma_ok, zmax, rate3s = verdicts(res, truth, sim.q[0])
+        d2 = mahalanobis2(res, truth)
+        joint = bool(res.floor_reached and d2 <= stats.chi2.ppf(LEVEL_3SIGMA, len(res.names)))
         wn = math.degrees(math.sqrt(truth["wx"] ** 2 + truth["wy"] ** 2 + truth["wz"] ** 2))
-        rows.append(dict(truth=i, w_norm_deg_s=wn, fixed=fixed, sigma=sigma_ok,
-                         floor=res.floor_reached, chi2=res.chi2, zmax=zmax,
+        rows.append(dict(truth=i, w_norm_deg_s=wn, fixed=fixed, sigma=sigma_ok, joint=joint, mahalanobis2=d2,
+                         floor=res.floor_reached, sigmas_described=res.sigmas_described,
+                         half_arc_ratio=res.sigma_check.get("half_arc_ratio"),
+                         bootstrap_d2=res.sigma_check.get("bootstrap_d2"), chi2=res.chi2, zmax=zmax,
                          rate_3sigma_deg_s=rate3s, generations=res.generations, wall_s=wall,
                          evaluations=res.evaluations, search_path=res.search_path,
                          **{k: v for k, v in err.items()}))
@@ -98,7 +122,8 @@ def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True, start
             pd.DataFrame(rows).to_csv(out, index=False)
         if verbose:
             print(f"truth {i:3d} |w| {wn:5.2f} deg/s: fixed {'ok ' if fixed else 'MISS'} "
-                  f"sigma {'ok ' if sigma_ok else 'MISS'} floor {'reached' if res.floor_reached else 'NOT reached'} "
+                  f"sigma {'ok ' if sigma_ok else 'MISS'} joint {'ok ' if joint else 'MISS'} "
+                  f"floor {'reached' if res.floor_reached else 'NOT reached'} "
                   f"chi2 {res.chi2:8.2f} att {err['attitude_deg']:7.2f} deg rate {err['rate_deg_s']:.4f} "
                   f"(3 sigma {rate3s:.4f}) deg/s lambda {err['lambda']:.3f} mu {err['mu']:.3f} "
                   f"max|err/sigma| {zmax:.1f} {res.generations} gens {res.evaluations} evaluations "
@@ -113,11 +138,20 @@ def summarise(df):
     for label, d in (("all truths", df), ("|w| <= 1 deg/s", df[df.w_norm_deg_s <= 1.0])):
         if not len(d):
             continue
+        # flagged: the noise floor not reached, or (rows with the check) sigmas not described
+        flagged = ~d.floor
+        if "sigmas_described" in d:
+            flagged = flagged | ~d.sigmas_described.astype(bool)
         misses = d[~d.sigma]
+        joint = ""
+        if "joint" in d:
+            jm = d.joint.astype(bool)
+            joint = (f"at the floor and inside the joint 3-sigma region {int(jm.sum())}, its misses "
+                     f"flagged {int(flagged[~jm].sum())}/{int((~jm).sum())}; ")
         print(f"{label}: {len(d)}; within the fixed tolerances {int(d.fixed.sum())}; "
               f"within the sigma-aware tolerances {int(d.sigma.sum())}; sigma-aware misses flagged "
-              f"(floor not reached) {int((~misses.floor).sum())}/{len(misses)}; "
-              f"recovered but flagged {int((d.sigma & ~d.floor).sum())}; "
+              f"{int(flagged[~d.sigma].sum())}/{len(misses)}; {joint}"
+              f"recovered but flagged {int((d.sigma & flagged).sum())}; "
               f"mean wall {d.wall_s.mean():.1f} s, max {d.wall_s.max():.0f} s")
         if "search_path" in d:
             paths = ", ".join(f"{k}: {v}" for k, v in d.search_path.value_counts().items())

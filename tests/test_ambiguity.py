@@ -254,3 +254,10 @@ def test_birds_with_every_panel_live_has_no_mirror(birds_problem):
     # the reflection a dead +Y panel would allow now costs: the +Y panel sees it
     twin = mirror_parameters(v, np.array([0.0, 1.0, 0.0]))
     assert cost(full, v) < 1e-12 and cost(full, twin) > 1e-3
+
+
+def test_the_largest_angle_of_no_directions_is_not_a_number():
+    # an arc wholly in eclipse keeps no Sun direction: the comparison is empty, not an error
+    from workbench.fit.ambiguity import max_angle_deg
+    assert math.isnan(max_angle_deg(np.zeros((0, 3)), np.zeros((0, 3))))
+    assert max_angle_deg([[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]) == pytest.approx(90.0)

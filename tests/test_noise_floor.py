@@ -26,6 +26,7 @@ from workbench.fit.noise_floor import (
     pooled_noise_dof,
     unabsorbed_model_error,
     von_neumann_dof,
+    whiteness_p_value,
 )
 from workbench.io.smoothing import pseudo_residual_dof
 
@@ -130,6 +131,70 @@ def test_per_channel_noise_estimates_give_a_uniform_p_value():
         s = sigma * np.sqrt(np.where(np.isfinite(nu), rng.chisquare(np.where(np.isfinite(nu), nu, 1.0)) / nu,
                                      1.0))
         p[d] = channel_floor_test(r, s, n_free, nu).p_value
+    for level in (0.01, 0.05, 0.5):
+        _assert_fraction(p, level, rel_model=0.1)
+
+
+def _ar1(rng, shape, a):
+    """AR(1) series of unit variance along axis 1, ``z_t = a z_(t-1) + sqrt(1 - a^2) e_t``
+    (autocorrelations ``a^k``; Box, Jenkins and Reinsel 2008, sec. 3.2.4)."""
+    e = rng.standard_normal(shape)
+    z = np.empty_like(e)
+    z[:, 0] = e[:, 0]
+    for t in range(1, shape[1]):
+        z[:, t] = a * z[:, t - 1] + math.sqrt(1 - a * a) * e[:, t]
+    return z
+
+
+def test_whiteness_p_of_white_noise_with_gaps_is_uniform():
+    # truth: under white Gaussian noise the Ljung-Box statistic is chi-square with
+    # as many dof as lags (Ljung and Box 1978); six channels of 69 samples as the
+    # sample case, 3 % of the values missing, pooled; 10 % of the level allowed
+    # on top of the binomial tolerance for the large-sample approximation
+    rng = np.random.default_rng(21)
+    draws = 4000
+    z = rng.standard_normal((draws, 69, 6))
+    z[rng.random(z.shape) < 0.03] = np.nan
+    p = np.array([whiteness_p_value(d) for d in z])
+    for level in (0.01, 0.05, 0.5):
+        _assert_fraction(p, level, rel_model=0.1)
+
+
+def test_whiteness_test_flags_residuals_correlated_like_a_neighbouring_wrong_motion():
+    # truth: AR(1) residuals with lag-1 correlation -0.19 in every channel, what the
+    # fit of recovery truth 39 in a narrow valley beside the truth's left (reduced
+    # chi-square 1.13, p = 0.043 alone); the lag-1 correlation alone gives
+    # Q = 414 * 0.19^2 = 15 on top of the 10 of noise, p about 0.01 (its own residuals
+    # there, correlated at further lags too, gave 0.0004)
+    rng = np.random.default_rng(22)
+    z = _ar1(rng, (200, 69, 6), -0.19)
+    p = np.array([whiteness_p_value(d) for d in z])
+    assert np.median(p) < 0.03 and np.mean(p < 0.05) > 0.6
+    # a pattern far below the noise (the rounding of a noise-free simulation) is not flagged
+    assert np.all([whiteness_p_value(0.1 * d) > 0.5 for d in z[:20]])
+
+
+def test_chi2_and_whiteness_combined_keep_the_false_alarm_rate():
+    # truth: for independent uniform p-values Fisher's -2 sum log p is chi-square
+    # with 4 dof, so the combined test of correct fits (white Gaussian residuals of a
+    # fit of 9 parameters, known sigma) is uniform too; 10 % of the level allowed
+    # for the shared fitted parameters. The fit's hat matrix gives the correlation
+    # the fit itself leaves in the residuals (whiteness_p_value): without it the
+    # smooth regressors here flag too many correct fits
+    rng = np.random.default_rng(23)
+    n_per, k, n_free = 80, 3, 9
+    sigma = np.array([0.01, 0.02, 0.005])
+    X = np.vander(np.linspace(-1.0, 1.0, n_per), 3)
+    # the Jacobian of the residuals of all channels: 3 regressors per channel, by sample then channel
+    jac = np.kron(X, np.eye(k))
+    draws = 3000
+    p = np.empty(draws)
+    for d in range(draws):
+        e = sigma[None, :] * rng.standard_normal((n_per, k))
+        coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+        test = channel_floor_test(e - X @ coef, sigma, n_free, whiteness=True, jac=jac)
+        assert math.isfinite(test.whiteness_p) and test.chi2_p != test.p_value
+        p[d] = test.p_value
     for level in (0.01, 0.05, 0.5):
         _assert_fraction(p, level, rel_model=0.1)
 

@@ -41,4 +41,4 @@ def test_workbench_samples_lists_every_sample_with_its_method():
                          check=True, timeout=120).stdout.splitlines()
     assert [line.split()[0] for line in out] == CASES
     methods = dict(line.split()[:3:2] for line in out)
-    assert methods == {"aist-like": "S", "birds-uguisu": "T", "gnss-demo": "G"}
+    assert methods == {"aist-like": "S", "birds-uguisu": "T", "gnss-demo": "G", "joint-demo": "S+G"}

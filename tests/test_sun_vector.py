@@ -7,20 +7,33 @@ case for the number of model evaluations.
 """
 
 import dataclasses
+import threading
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scipy.stats import chi2 as chi2_distribution
 
 from workbench.cli import format_result
 from workbench.core.errors import InputError
-from workbench.core.frames import attitude_matrix
+from workbench.core.frames import attitude_matrix, wrap_angle
 from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
-from workbench.fit.sun_vector_start import rate_starts, sun_vector_series
+from workbench.fit.noise_floor import ACCEPT_P
+from workbench.fit.search import final_estimate, start_minima
+from workbench.fit.statistics import mahalanobis2
+from workbench.fit.sun_vector_start import fit_sun_series, rate_starts, sun_vector_series
 from workbench.io.case import Parameter, load_case
-from workbench.methods.solar import SEARCH_PATHS, build_problem, reconstruct_solar, sun_vector_comparison
-from workbench.simulation import simulate
+from workbench.methods.solar import (
+    HALF_ARC_RATIO,
+    SEARCH_PATHS,
+    build_problem,
+    reconstruct_solar,
+    solar_minimum,
+    sun_line_rotations,
+    sun_vector_comparison,
+)
+from workbench.simulation import random_truth, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data" / "aist-like" / "case.toml"
@@ -186,3 +199,47 @@ def test_sample_case_reaches_the_floor_with_few_evaluations_from_the_sun_vector(
     k = np.rint(c.t / case.step_s).astype(int)
     assert np.allclose(c.t_grid[k], c.t)
     np.testing.assert_allclose(c.model_grid[k], c.model, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_a_narrow_valley_beside_the_truth_is_flagged_and_the_arc_continuation_reaches_the_truth():
+    # truth: the simulator's motion of truth 39 of the seed-2026 recovery study (a
+    # 1.55 deg/s tumbler, about 6,300 deg of rotation over the 68-minute arc). The
+    # Sun-vector start, polished, ends in a narrow valley beside the truth's whose
+    # chi-square alone passes (p = 0.043) but whose residuals are not white; the
+    # fit must flag it and follow the true valley from a short arc instead
+    rng = np.random.default_rng(2026)
+    for _ in range(40):
+        truth = random_truth(rng)
+    case = load_case(SAMPLE).replace(truth=truth)
+    sim = simulate(case, seed=2026 + 39, noise_sigma=0.01)
+    problem = build_problem(case, sim.telemetry())
+    cancel = threading.Event()
+    x, _ = fit_sun_series(problem, problem.sun_series(), cancel)
+    scan = start_minima(problem, x, 0.0, 0, None, cancel, solar_minimum, lambda v: sun_line_rotations(problem, v),
+                        "the Sun line", "start", "scan", until_floor=True)
+    beside = final_estimate(problem, scan, cancel, solar_minimum, "polish", on="raw").final
+    assert beside.chi2_p > ACCEPT_P and beside.whiteness_p < ACCEPT_P and not beside.at_floor
+    result = reconstruct_solar(case, telemetry=sim.telemetry())
+    assert result.search_path == SEARCH_PATHS["continuation"] and result.floor_reached
+    # the true valley is as narrow: its linearised sigmas are thousands of times smaller
+    # than its error, which a new noise draw shows (the sigma check flags them)
+    e = [float(wrap_angle(result.values[n] - truth[n])) if n in ("psi", "phi") else result.values[n] - truth[n]
+         for n in result.names]
+    d2 = mahalanobis2(e, [result.sigma[n] for n in result.names], result.correlation)
+    assert d2 > chi2_distribution.ppf(1.0 - ACCEPT_P, len(result.names))
+    assert result.sigma_check["half_arc_ratio"] > HALF_ARC_RATIO
+    assert result.sigma_check["bootstrap_p"] < ACCEPT_P and not result.sigmas_described
+    assert "the sigmas do NOT describe this fit" in result.message
+
+
+def test_sigmas_of_a_regular_motion_pass_the_sigma_check():
+    # truth: the sample case (0.31 deg/s) is a regular motion: the first half of its arc
+    # gives sigmas some times larger than the whole arc's (11 measured, through the
+    # correlations of the angles with the rates and inertia), not the thousands of a
+    # chaotic tumble, and no bootstrap is needed
+    result = reconstruct_solar(load_case(SAMPLE))
+    assert 2.0 < result.sigma_check["half_arc_ratio"] < HALF_ARC_RATIO
+    assert np.isnan(result.sigma_check["bootstrap_p"]) and result.sigmas_described
+    doc = result.to_json()
+    assert doc["sigma_check"]["sigmas_described"] is True

@@ -219,9 +219,16 @@ def cmd_simulate(args):
     sim = simulate(case, seed=args.seed, noise_sigma=args.noise, shadow_radius_m=radius, spikes=args.spikes,
                    spike_a=args.spike_size)
     tel, truth = write_simulation(sim, args.out)
-    extra = f", {len(sim.spikes)} spikes of {sim.spike_a} A" if sim.spikes else ""
-    print(f"wrote {tel} ({len(sim.t_s)} samples x {len(sim.columns)} panels, "
-          f"noise {args.noise} A{extra}, seed {sim.seed}) and {truth}")
+    cur = getattr(sim, "currents", sim) if method_of(case).letter == "S+G" else sim
+    extra = f", {len(cur.spikes)} spikes of {cur.spike_a} A" if cur.spikes else ""
+    if method_of(case).letter == "S+G":
+        n = sum(len(r) for r in sim.gnss.tracked) / max(len(sim.gnss.tracked), 1)
+        print(f"wrote {tel[0]} ({len(cur.t_s)} samples x {len(cur.columns)} panels, noise {args.noise} A{extra}, "
+              f"seed {cur.seed}), {tel[1]} ({len(sim.gnss.t_s)} epochs, {n:.1f} satellites tracked on average, "
+              f"loss of lock {sim.gnss.loss_of_lock}, seed {sim.gnss.seed}) and {truth}")
+        return 0
+    print(f"wrote {tel} ({len(cur.t_s)} samples x {len(cur.columns)} panels, "
+          f"noise {args.noise} A{extra}, seed {cur.seed}) and {truth}")
     return 0
 
 
@@ -297,6 +304,12 @@ def format_result(result):
                     f"axis residual {doc['axis_residual_rms_deg']:.2f} deg RMS vs the "
                     f"{doc['axis_estimator']} estimates; {100 * doc['misclassified_fraction']:.2f} % "
                     f"of satellite-epochs misclassified")
+    elif method.letter == "S+G":
+        parts = result.parts
+        rows.append(f"J = {result.J:.6g} ({method.J_unit}) over {result.n_points} residual components; "
+                    f"currents: reduced chi-square {parts['currents']['chi2_reduced']:.3f}, p = "
+                    f"{parts['currents']['noise_floor_p']:.2g}; GNSS axes: reduced chi-square "
+                    f"{parts['gnss_axes']['chi2_reduced']:.3f}, p = {parts['gnss_axes']['noise_floor_p']:.2g}")
     else:
         rows.append(f"J = {result.J:.6g} A^2 over {result.n_points} samples; sigma_fit = {result.sigma_fit:.4g} A "
                     f"({100 * result.sigma_rel:.2f} % of Imax); reduced chi-square {result.chi2:.3f}")
@@ -305,7 +318,7 @@ def format_result(result):
         rows.append(f"noise-floor test: reduced chi-square {result.chi2:.3f}, {test} "
                     f"(at the floor when p >= {ACCEPT_P:g}): {'reached' if result.floor_reached else 'NOT reached'}")
     rows.append(f"{result.generations} generations, {result.evaluations} evaluations, {result.wall_s:.1f} s")
-    if method.letter == "S":
+    if method.letter in ("S", "S+G"):
         rows.append(f"search path: {result.search_path}")
     if len(result.minima) > 1:
         m = result.minima[1]

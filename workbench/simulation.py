@@ -170,6 +170,9 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m
         raise InputError(f"spike size must be a finite number, got {spike_a}", "--spike-size")
     if method_of(case).letter == "G":
         return simulate_gnss(case, seed=seed, sampling_s=sampling_s)
+    if method_of(case).letter == "S+G":
+        return simulate_joint(case, seed=seed, noise_sigma=noise_sigma, sampling_s=sampling_s,
+                              shadow_radius_m=shadow_radius_m, spikes=spikes, spike_a=spike_a)
     values = truth_values(case)
     if case.duration_s is None:
         raise InputError("give [case].duration_s to simulate", case.source, "key [case].duration_s")
@@ -205,9 +208,16 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m
 
 
 def write_simulation(sim, out_dir):
-    """Write ``telemetry.csv`` (method G: ``gnss_log.csv``) and ``truth.json`` into ``out_dir``."""
+    """Write ``telemetry.csv`` (method G: ``gnss_log.csv``; method S+G: both) and
+    ``truth.json`` into ``out_dir``. Returns the data file (S+G: both, a tuple) and the truth."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if isinstance(sim, JointSimulation):
+        c = sim.currents
+        write_telemetry_csv(out / "telemetry.csv", c.t_s, c.currents, c.columns, c.epoch)
+        write_gnss_log(out / GNSS_LOG_NAME, sim.gnss.t_s, sim.gnss.tracked, sim.gnss.epoch)
+        write_json_atomic(out / "truth.json", sim.truth_json())
+        return (out / "telemetry.csv", out / GNSS_LOG_NAME), out / "truth.json"
     if isinstance(sim, GnssSimulation):
         write_gnss_log(out / GNSS_LOG_NAME, sim.t_s, sim.tracked, sim.epoch)
         write_json_atomic(out / "truth.json", sim.truth_json())
@@ -325,6 +335,63 @@ def simulate_gnss(case, seed=None, loss_of_lock=None, sampling_s=None):
                           visible=vis, ids=ids, g_O=g_O, blocked=blocked, axis_O=axis_O,
                           truth=values, t_grid=t, q=q[0], omega_B=w[0],
                           seed=seed if seed is not None else case.de.seed, loss_of_lock=loss)
+
+
+# --------------------------------------------------------------------------
+# method S+G: both files from one truth
+
+
+@dataclass
+class JointSimulation:
+    """Simulated currents and a tracked-satellite log of one truth (method S+G)."""
+
+    currents: Simulation
+    gnss: GnssSimulation
+
+    @property
+    def truth(self):
+        return self.currents.truth
+
+    @property
+    def q(self):
+        return self.currents.q
+
+    @property
+    def omega_B(self):
+        return self.currents.omega_B
+
+    @property
+    def t_grid(self):
+        return self.currents.t_grid
+
+    def telemetry(self, source=None):
+        """Both data sets as :class:`workbench.methods.joint.JointData`, what
+        :func:`workbench.methods.reconstruct` takes as ``telemetry``."""
+        from workbench.methods.joint import JointData
+
+        return JointData(currents=self.currents.telemetry(source), log=self.gnss.log(source))
+
+    def truth_json(self):
+        """The ``truth.json`` document: the currents' (their noise, the motion) and the log's settings."""
+        doc = self.currents.truth_json()
+        doc.update({"method": "solar+gnss", "gnss_seed": self.gnss.seed,
+                    "loss_of_lock": self.gnss.loss_of_lock,
+                    "gnss_sampling_s": float(np.median(np.diff(self.gnss.t_s))) if len(self.gnss.t_s) > 1 else None})
+        return doc
+
+
+def simulate_joint(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m=None, spikes=0,
+                   spike_a=0.3):
+    """Simulate both files of a method-S+G case from its ``[truth]``: the currents
+    (:func:`simulate`, seed ``seed``) and the log (:func:`simulate_gnss`, seed
+    ``seed + 1``, so that the loss-of-lock draws are not the noise's stream;
+    interval ``[gnss].sampling_s``, default the currents')."""
+    seed = case.de.seed if seed is None else seed
+    cur = simulate(case.replace(method="solar"), seed=seed, noise_sigma=noise_sigma, sampling_s=sampling_s,
+                   shadow_radius_m=shadow_radius_m, spikes=spikes, spike_a=spike_a)
+    log = simulate_gnss(case.replace(method="gnss"), seed=seed + 1,
+                        sampling_s=case.gnss_sampling_s or sampling_s or case.sampling_s)
+    return JointSimulation(currents=cur, gnss=log)
 
 
 # --------------------------------------------------------------------------

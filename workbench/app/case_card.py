@@ -12,7 +12,8 @@ from workbench.methods import REGISTERED
 def method_options():
     """Radio label -> method name of the registered methods that read their own
     kind of file (the free tumbler is chosen by a case's frame, not here)."""
-    return {f"{m.letter} · {m.label}": m.name for m in REGISTERED.values() if m.attitude_frame == "orbital"}
+    return {f"{m.letter} · {m.label}": m.name for m in REGISTERED.values()
+            if m.attitude_frame == "orbital" and m.in_app}
 
 
 #: What the card asks for, by kind of case.

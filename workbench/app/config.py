@@ -10,7 +10,9 @@ Panel's own websocket limit (``panel serve --websocket-max-message-size``,
 import os
 from pathlib import Path
 
+from workbench.io.case import load_case
 from workbench.io.samples import DATA_DIR, sample_cases
+from workbench.methods import method_of
 
 #: The bundled data (``data/`` of a checkout, package data of an installed wheel).
 DATA = DATA_DIR
@@ -33,6 +35,6 @@ TUMBLER_DE_KEYS = ("population", "max_generations", "patience", "restarts", "see
 
 
 def bundled_cases(data_dir=DATA):
-    """Name -> path of every ``data/*/case.toml`` (methods S and G and the free
-    tumbler, ``frame = "inertial-sun"``)."""
-    return sample_cases(data_dir)
+    """Name -> path of every ``data/*/case.toml`` whose method the app takes (methods
+    S and G and the free tumbler, ``frame = "inertial-sun"``; not method S+G)."""
+    return {name: p for name, p in sample_cases(data_dir).items() if method_of(load_case(p)).in_app}

@@ -197,7 +197,9 @@ class LiveFitTab(pn.viewable.Viewer):
         stop = ""
         if r.cancelled and stop_latency_s is not None:
             stop = f" (ended {stop_latency_s:.2f} s after Stop)"
-        path = " (the Sun-vector start: no DE needed)" if getattr(r, "search_path", "") == "sun-vector" else ""
+        path = {"sun-vector": " (the Sun-vector start: no DE needed)",
+                "sun-vector, arc continuation": " (the Sun-vector start and the arc continuation: no DE needed)",
+                }.get(getattr(r, "search_path", ""), "")
         self.progress.object = (f"**{'Stopped' if r.cancelled else 'Finished'}** after {r.generations} "
                                 f"generations{path}, {r.evaluations:,} evaluations, {r.wall_s:.1f} s{stop}: "
                                 f"{html.escape(r.message)}. See the **Result** tab.")

@@ -60,9 +60,12 @@ def max_angle_deg(u, v):
     """Largest angle (deg) between the vectors ``u`` and ``v`` (..., 3) row by row.
 
     ``atan2(|u x v|, u . v)``: accurate at small angles, where ``acos`` of the
-    dot product loses half the digits.
+    dot product loses half the digits. NaN for no rows (a kept Sun direction
+    over an arc wholly in eclipse).
     """
     u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    if u.size == 0:
+        return math.nan
     a = np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), np.sum(u * v, axis=-1))
     return float(np.degrees(np.max(a)))
 

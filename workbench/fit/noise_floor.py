@@ -48,13 +48,21 @@ class FloorTest:
     noise_dof : float
         ``nu2``, the degrees of freedom of the noise estimate (``inf``: known).
     p_value : float
-        Upper-tail probability of ``chi2_sum`` under the noise-only hypothesis.
+        Upper-tail probability of ``chi2_sum`` under the noise-only
+        hypothesis; with a whiteness test, of both tests together (Fisher's
+        method, :func:`channel_floor_test`).
+    chi2_p : float
+        The chi-square test's own p-value (``p_value`` without a whiteness test).
+    whiteness_p : float
+        :func:`whiteness_p_value` of the residuals; NaN when not tested.
     """
 
     chi2_sum: float
     dof: int
     noise_dof: float
     p_value: float
+    chi2_p: float = math.nan
+    whiteness_p: float = math.nan
 
     @property
     def reduced(self):
@@ -284,7 +292,86 @@ def combined_p_value(p_values, dof):
     return float(stats.norm.sf(np.sum(w * z) / math.sqrt(float(np.sum(w ** 2)))))
 
 
-def channel_floor_test(residuals, sigma, n_free, noise_dof=None, model_sigma=None):
+#: Lags of the whiteness test: 10, the usual choice for a series without a
+#: season (R. J. Hyndman and G. Athanasopoulos, Forecasting: Principles and
+#: Practice, 3rd ed., 2021, sec. 5.4), fewer for short series.
+WHITENESS_LAGS = 10
+
+
+def whiteness_p_value(z, lags=WHITENESS_LAGS, jac=None):
+    """The Ljung-Box test that standardised residuals are white, its channels pooled.
+
+    ``rho_k = sum z_t z_{t+k} / N`` over every channel, the pairs ``t, t+k``
+    where both are present; ``Q = N (N + 2) sum_k rho_k^2 / n_k`` (``n_k``
+    pairs, ``N`` values) is chi-square with ``lags`` degrees of freedom: the
+    Ljung-Box statistic ``N (N + 2) sum rho_k^2 / (N - k)`` of one gap-free
+    series, where ``n_k = N - k``, generalised to gaps and pooled channels
+    (G. M. Ljung and G. E. P. Box, Biometrika 65, 297-303, 1978). Written here
+    because statsmodels' ``acorr_ljungbox`` takes one gap-free series.
+
+    The null hypothesis is zero-mean white noise of the sigma ``z`` is
+    scaled by, so no mean is removed, and the lag sums are divided by
+    ``sum z_t^2``, or by ``N`` (the noise variance times ``N``) when that is
+    larger: a pattern far below the noise (the rounding of a noise-free
+    simulation) is not flagged. At the noise level the ``rho_k`` are then
+    ratios that do not depend on the noise's scale, so for Gaussian noise
+    this test is independent of the chi-square of the same residuals
+    (Basu's theorem; dividing by ``N`` alone would make them dependent:
+    measured, 2.3 % of the combined tests below 0.01).
+
+    The residuals of a least-squares fit are not white even when the noise
+    is: ``E[r r^T] = I - H`` with the hat matrix ``H = J (J^T J)^+ J^T`` of
+    the standardised Jacobian ``J``, so each lag's sum has the mean
+    ``-sum_t H_{t,t+k}`` (about ``-n_free / N`` of ``rho_k`` for smooth
+    regressors). Given ``jac``, that mean is taken out of each sum (measured:
+    without it, three regressors per channel fitted to 80 samples in each of
+    3 channels gave 2.7 % of the p-values below 0.01).
+
+    Parameters
+    ----------
+    z : ndarray (m,) or (m, k)
+        Residuals over their noise sigma, rows in time order, NaN where missing.
+    lags : int
+        At most this many lags; at most a fifth of the rows.
+    jac : ndarray (N, n_free), optional
+        The Jacobian of the present ``z`` (row-major order: by time, then
+        channel) with respect to the fitted parameters.
+
+    Returns
+    -------
+    float
+        The upper-tail probability of ``Q``; NaN when too few rows.
+    """
+    z = np.asarray(z, dtype=float)
+    z = z.reshape(len(z), -1)
+    h = min(int(lags), len(z) // 5)
+    ok = np.isfinite(z)
+    n = int(ok.sum())
+    if h < 1 or n == 0:
+        return math.nan
+    x = np.where(ok, z, 0.0)
+    c0 = max(float(np.sum(x * x)), float(n))
+    hat = None
+    if jac is not None:
+        a = np.asarray(jac, dtype=float).reshape(n, -1)
+        hat = a @ np.linalg.pinv(a.T @ a) @ a.T
+        index = np.full(z.shape, -1)
+        index[ok] = np.arange(n)
+    q = 0.0
+    for k in range(1, h + 1):
+        pair = ok[k:] & ok[:-k]
+        n_k = int(pair.sum())
+        if not n_k:
+            continue
+        lag_sum = float(np.sum(x[k:] * x[:-k]))
+        if hat is not None:
+            lag_sum += float(np.sum(hat[index[:-k][pair], index[k:][pair]]))
+        q += (lag_sum / c0) ** 2 * n * (n + 2) / n_k
+    return float(stats.chi2.sf(q, h))
+
+
+def channel_floor_test(residuals, sigma, n_free, noise_dof=None, model_sigma=None, whiteness=False,
+                       jac=None):
     """The noise-floor test of residuals in channels with their own noise sigma.
 
     ``chi2_sum = sum_k sum_i r_ki^2 / (sigma_k^2 + b_k^2)``, ``b_k`` the
@@ -316,6 +403,18 @@ def channel_floor_test(residuals, sigma, n_free, noise_dof=None, model_sigma=Non
     model_sigma : ndarray (k,), optional
         ``b_k``, known (its variance adds to the noise's and lowers the
         weight of the noise estimate's uncertainty).
+    whiteness : bool
+        Also test that ``r_ki / sqrt(sigma_k^2 + b_k^2)`` are white
+        (:func:`whiteness_p_value`), and combine the two p-values by
+        Fisher's method (``-2 sum log p`` is chi-square with 4 degrees of
+        freedom for two independent tests; R. A. Fisher, Statistical
+        Methods for Research Workers, 4th ed., 1932, sec. 21.1;
+        ``scipy.stats.combine_pvalues``): a correct fit is still flagged at
+        the rate :data:`ACCEPT_P`.
+    jac : ndarray (n_data, n_free), optional
+        For the whiteness test: the Jacobian of the present residuals
+        (row-major: by sample, then channel), whose hat matrix gives the
+        correlation the fit itself leaves (:func:`whiteness_p_value`).
 
     Returns
     -------
@@ -349,9 +448,18 @@ def channel_floor_test(residuals, sigma, n_free, noise_dof=None, model_sigma=Non
     for j in np.flatnonzero(est):
         p.append(floor_p_value(float(chi2_k[j]), float(a_k[j]), float(nu[j])))
         w.append(float(a_k[j]))
-    p_value = combined_p_value(p, w) if p else math.nan
+    chi2_p = combined_p_value(p, w) if p else math.nan
+    p_value, white_p = chi2_p, math.nan
+    if whiteness:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sd = np.sqrt(var)
+            jz = None if jac is None else np.asarray(jac, dtype=float) / np.broadcast_to(sd, r.shape)[valid][:, None]
+            white_p = whiteness_p_value(r / sd[None, :], jac=jz)
+        if math.isfinite(white_p) and math.isfinite(chi2_p):
+            # a p of exactly 0 (a chi-square beyond what doubles resolve) stays 0
+            p_value = float(stats.combine_pvalues(np.maximum([chi2_p, white_p], 1e-300), method="fisher").pvalue)
     return FloorTest(chi2_sum=float(chi2_k.sum()), dof=dof, noise_dof=pooled_noise_dof(n_k, nu),
-                     p_value=p_value)
+                     p_value=p_value, chi2_p=chi2_p, whiteness_p=white_p)
 
 
 def describe(p_value, dof, noise_dof=math.inf):

@@ -20,7 +20,8 @@ reliably:
 
 A fit problem here is any object with ``case`` (its ``de`` settings),
 ``pmap``, ``objective``, ``raw_residuals``, ``grid_residuals``, ``fit_on``
-and the ``evaluations`` counter.
+and the ``evaluations`` counter; the arc continuation also needs its
+``window_s`` (residuals after it left out) and ``arc``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,14 @@ ROTATION_STEP_DEG = 30.0
 #: Minima closer than this at t0 are the same minimum.
 DISTINCT_DEG = 5.0
 
+#: The arc continuation (:func:`continued_minimum`): the first window, as a
+#: fraction of the arc, and the ratio of each window to the one before. On
+#: truth 39 of the seed-2026 recovery study (a 1.55 deg/s tumbler) ratios of
+#: 1.1 and 1.15 from 0.2 follow the true valley to the end of the arc; 1.25
+#: loses it in the last step, as do 0.33, 0.67, 1.
+CONTINUATION_FIRST = 0.2
+CONTINUATION_RATIO = 1.1
+
 
 @dataclass
 class Minimum:
@@ -57,7 +66,9 @@ class Minimum:
     p-value at ``dof`` degrees of freedom against a noise estimate with
     ``noise_dof`` (:mod:`workbench.fit.noise_floor`; ``inf``: known);
     ``model_error_sigma`` (k,) the model-error sigma per channel the test
-    added to the noise (a deliberately simplified model; None otherwise).
+    added to the noise (a deliberately simplified model; None otherwise);
+    ``chi2_p`` and ``whiteness_p`` the two parts of ``p`` when the test also
+    asks whether the residuals are white (method S; NaN otherwise).
     """
 
     x: np.ndarray
@@ -70,6 +81,8 @@ class Minimum:
     dof: int = 0
     noise_dof: float = math.inf
     model_error_sigma: np.ndarray | None = None
+    chi2_p: float = math.nan
+    whiteness_p: float = math.nan
 
     @property
     def at_floor(self):
@@ -271,6 +284,57 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
             break
     return Search(minima=minima, history=history, generations=state["generations"], message=message,
                   report=report)
+
+
+def continuation_windows(t_end, first=CONTINUATION_FIRST, ratio=CONTINUATION_RATIO):
+    """The window ends (s) of the arc continuation: ``first * t_end``, each
+    ``ratio`` times the last, up to ``t_end`` itself (the last)."""
+    ends, t = [], first * t_end
+    while t < t_end / ratio ** 0.5:
+        ends.append(t)
+        t *= ratio
+    return ends + [float(t_end)]
+
+
+def continued_minimum(problem, x, minimum, cancel, source):
+    """The minimum an arc continuation reaches from ``x``.
+
+    A motion that turns many times over the arc is so sensitive to its
+    rates and inertia that neighbouring valleys of J lie closer together
+    than the errors of a start: a polish from a start near the truth can end
+    in a narrow valley beside the truth's. On a short arc the valleys are
+    wide; ``x`` is polished on the raw samples of the first window of
+    :func:`continuation_windows`, then of each longer one, following one
+    valley as it narrows (continuation in the arc length: the homotopy idea
+    of E. L. Allgower and K. Georg, Introduction to Numerical Continuation
+    Methods, SIAM, 2003, ch. 1).
+
+    Returns
+    -------
+    Minimum
+        Labelled ``source`` plus ", arc continuation".
+    """
+    ends = continuation_windows(float(problem.arc.t[-1]))
+    try:
+        for t_end in ends[:-1]:
+            if cancel.is_set():
+                break
+            problem.window_s = t_end
+            x = polish(problem, x, on="raw")[0]
+    finally:
+        problem.window_s = None
+    if not cancel.is_set():
+        x = polish(problem, x, on="raw")[0]
+    return minimum(problem, x, source + ", arc continuation")
+
+
+def continue_search(problem, search, x, minimum, cancel, source):
+    """``search`` with the :func:`continued_minimum` from ``x`` among its minima
+    (reported to the progress as the stage "arc continuation")."""
+    found = continued_minimum(problem, x, minimum, cancel, source)
+    _merge(search.minima, [found])
+    search.report("arc continuation", search.minima[0].x, search.minima[0].J)
+    return search
 
 
 @dataclass

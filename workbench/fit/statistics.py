@@ -253,3 +253,29 @@ def sandwich_covariance(hessian, g, lags=0):
     inv = (V[:, cut] / w[cut]) @ V[:, cut].T
     blind = np.any(np.abs(V[:, ~cut]) > 1e-6, axis=1)
     return _finish(inv @ long_run_covariance(g, lags) @ inv, blind)
+
+
+def mahalanobis2(errors, sigma, correlation):
+    """``e^T C^-1 e`` of an error vector ``e`` under ``C = diag(sigma) R diag(sigma)``.
+
+    For an estimate with honest Gaussian errors this is chi-square with
+    ``len(e)`` degrees of freedom (the joint confidence region of all the
+    parameters; Press et al., Numerical Recipes, 3rd ed., 2007, sec. 15.6.4).
+    ``R`` may be singular: its pseudo-inverse (directions the data do not
+    fix count for nothing). ``inf`` when a sigma is not positive.
+
+    Parameters
+    ----------
+    errors, sigma : array_like (n,)
+    correlation : array_like (n, n)
+
+    Returns
+    -------
+    float
+    """
+    e, s = np.asarray(errors, dtype=float), np.asarray(sigma, dtype=float)
+    if np.any(~(s > 0)):
+        return math.inf
+    z = e / s
+    return float(z @ np.linalg.lstsq(np.asarray(correlation, dtype=float), z, rcond=1e-12)[0])
+

@@ -161,6 +161,10 @@ class Case:
     window_s: tuple[float, float] | None = None
     noise_sigma_a: np.ndarray | None = None
     constellations: list[str] = field(default_factory=lambda: ["nominal"])
+    #: method S+G: the tracked-satellite log beside the currents ([gnss].log), and
+    #: the interval of the log the simulator writes ([gnss].sampling_s; None: sampling_s)
+    gnss_log: Path | None = None
+    gnss_sampling_s: float | None = None
     # method G extras ([gnss] table, docs/formats.md)
     grazing_altitude_m: float = 50e3
     loss_of_lock: float = 0.0
@@ -500,7 +504,13 @@ def _read_telemetry(rd: _Reader, t: dict[str, Any], c: Case, local: Callable[[st
 
 
 def _read_gnss(rd: _Reader, t: dict[str, Any], c: Case, local: Callable[[str, str], Path]) -> None:
-    """``[gnss]``: constellations, visibility and the objective of method G."""
+    """``[gnss]``: the log of method S+G, constellations, visibility and the objective of method G."""
+    if "log" in t:
+        if not isinstance(t["log"], str) or not t["log"]:
+            rd.fail("[gnss].log", "expected a file name")
+        c.gnss_log = local("[gnss].log", t["log"])
+    if "sampling_s" in t:
+        c.gnss_sampling_s = rd.number("gnss", t, "sampling_s", 10.0, positive=True)
     if "constellations" in t:
         v = t["constellations"]
         if not (isinstance(v, list) and v and all(isinstance(s, str) for s in v)):
@@ -559,6 +569,13 @@ def _check_together(rd: _Reader, c: Case) -> None:
     if c.method == "gnss" and c.telemetry_format == "birds":
         rd.fail("[telemetry].format", "\"birds\" is solar-panel telemetry; method \"gnss\" reads a "
                 "tracked-satellite log (format \"csv\")")
+    if c.method == "solar+gnss" and (c.telemetry_format == "birds" or c.frame != "orbital"):
+        rd.fail("[telemetry].format" if c.telemetry_format == "birds" else "[case].frame",
+                "method \"solar+gnss\" fits absolute times in the orbital frame: the workbench's CSV "
+                "currents and a tracked-satellite log")
+    if c.gnss_log is not None and c.method != "solar+gnss":
+        rd.fail("[gnss].log", f"only method \"solar+gnss\" reads a second file; method {c.method!r} "
+                "reads [telemetry].file")
     if c.start is not None:
         try:
             check_arc_epoch(c.start, c.duration_s or 0.0,
@@ -693,12 +710,16 @@ def case_to_dict(case: Case) -> dict[str, Any]:
         ns = [float(x) for x in case.noise_sigma_a]
         tel["noise_sigma_a"] = ns[0] if len(set(ns)) == 1 else ns
     doc["telemetry"] = tel
-    if case.method == "gnss":
+    if case.method in ("gnss", "solar+gnss"):
         doc["gnss"] = {"constellations": [c if c.startswith("nominal") else _relative(Path(c), base)
                                           for c in case.constellations],
                        "grazing_altitude_km": case.grazing_altitude_m / 1e3,
                        "loss_of_lock": case.loss_of_lock, "axis_estimator": case.axis_estimator,
                        "objective": case.gnss_objective, "edge_width_deg": case.edge_width_deg}
+        if case.gnss_sampling_s is not None:
+            doc["gnss"] = {"sampling_s": case.gnss_sampling_s, **doc["gnss"]}
+        if case.gnss_log is not None:
+            doc["gnss"] = {"log": _relative(case.gnss_log, base), **doc["gnss"]}
     doc["parameters"] = {n: p.to_case_units() for n, p in case.parameters.items()}
     doc["de"] = dataclasses.asdict(case.de)
     if case.tumbler:

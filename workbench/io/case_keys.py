@@ -18,6 +18,8 @@ from workbench.core.parameters import PARAMETERS, TUMBLER_PARAMETERS
 DEFAULT_ESTIMATED = {
     "solar": ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu", "p"),
     "gnss": ("wx", "wy", "wz", "psi", "alpha", "phi"),
+    # both data types: the union of the two methods' (method G's are among S's)
+    "solar+gnss": ("wx", "wy", "wz", "psi", "alpha", "phi", "A", "lambda", "mu", "p"),
 }
 DEFAULT_VALUES = {"A": 0.3, "lambda": 0.832, "mu": 0.214, "p": 0.0, "k_a": 0.0}
 
@@ -28,7 +30,7 @@ ALBEDO_PROFILES = ("uniform", "zonal")
 SHADOW_MODELS = ("cylindrical", "conical")
 FIELD_MODELS = ("igrf", "dipole")
 TORQUES = ("gravity", "magnetic", "aero")
-METHODS = ("solar", "gnss")
+METHODS = ("solar", "gnss", "solar+gnss")
 FRAMES = ("orbital", "inertial-sun")
 FORMATS = ("csv", "birds")
 NOMINAL_NAMES = ("nominal", "nominal-gps", "nominal-glonass", "nominal-galileo", "nominal-beidou")
@@ -104,7 +106,8 @@ CASE_TABLES = {
     "spacecraft": "Panels, GNSS antenna and centre of pressure, in body axes.",
     "model": "Environment and torque models.",
     "telemetry": "The measurement file and its preprocessing.",
-    "gnss": "Method G only: constellations, antenna visibility and the fit's objective.",
+    "gnss": "Methods G and S+G: the tracked-satellite log (S+G), constellations, antenna visibility and the "
+            "fit's objective.",
     "parameters": "The parameter vector: each parameter estimated within bounds or fixed at a value.",
     "de": "The differential-evolution search and the local polish.",
     "truth": "Known true values (for `workbench simulate` and for comparison), case units.",
@@ -115,7 +118,8 @@ CASE_TABLES = {
 CASE_KEYS = {
     "case": (
         Key("name", "string", "case", "", "label of the case in results, reports and messages"),
-        Key("method", "string", "solar", "", "S (solar-panel currents) or G (GNSS visibility)", METHODS),
+        Key("method", "string", "solar", "",
+            "S (solar-panel currents), G (GNSS visibility), or S+G (both in one fit)", METHODS),
         Key("start", "ISO 8601 UTC time (string or TOML date-time)",
             Text("first telemetry sample"), "", "start of the arc, t = 0; naive times are UTC"),
         Key("duration_s", "number > 0", Text("to the last telemetry sample"), "s", "length of the arc"),
@@ -154,7 +158,7 @@ CASE_KEYS = {
     ),
     "telemetry": (
         Key("file", "file name", None, "",
-            "the telemetry CSV (method S), GNSS log CSV (method G) or BIRDS export; or `--telemetry`"),
+            "the telemetry CSV (methods S and S+G), GNSS log CSV (method G) or BIRDS export; or `--telemetry`"),
         Key("time_column", "string", "time", "", "name of the time column (csv format)"),
         Key("max_gap_s", "number > 0", 300.0, "s", "longest gap between samples the smoothing spline bridges"),
         Key("format", "string", "csv", "",
@@ -166,6 +170,10 @@ CASE_KEYS = {
             "white-noise sigma of the currents (the noise-floor test)"),
     ),
     "gnss": (
+        Key("log", "file name", None, "",
+            "method S+G: the tracked-satellite log CSV (the format of method G's), beside `[telemetry].file`"),
+        Key("sampling_s", "number > 0", Text("[telemetry].sampling_s"), "s",
+            "method S+G: sampling interval of the log `workbench simulate` writes"),
         Key("constellations", "list of strings", ["nominal"], "",
             f"TLE files of the GNSS satellites, or built-in geometries: {', '.join(NOMINAL_NAMES)}"),
         Key("grazing_altitude_km", "number >= 0", 50.0, "km",

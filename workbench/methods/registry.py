@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from workbench.core.errors import InputError
 from workbench.methods.gnss import GnssResult, build_gnss_problem, reconstruct_gnss
+from workbench.methods.joint import JointResult, build_joint_problem, reconstruct_joint
 from workbench.methods.solar import SolarResult, reconstruct_solar
 from workbench.methods.solar import build_problem as build_solar_problem
 from workbench.methods.tumbler import TumblerResult, build_tumbler_problem, reconstruct_tumbler
@@ -27,9 +28,9 @@ class Method:
     Attributes
     ----------
     name : str
-        The registry key (``"solar"``, ``"gnss"``, ``"tumbler"``).
+        The registry key (``"solar"``, ``"gnss"``, ``"solar+gnss"``, ``"tumbler"``).
     letter : str
-        The short name used in reports and the app (``"S"``, ``"G"``, ``"T"``).
+        The short name used in reports and the app (``"S"``, ``"G"``, ``"S+G"``, ``"T"``).
     label : str
         A one-line human name.
     data : str
@@ -54,6 +55,9 @@ class Method:
         (normals and telemetry columns), ``imax``.
     unused_parameters : tuple of str
         Parameters of the case's table its model does not contain.
+    in_app : bool
+        Whether the web app's forms take this method's data (method S+G, two
+        files, is command-line and library only for now).
     """
 
     name: str
@@ -67,6 +71,7 @@ class Method:
     J_unit: str
     reads: tuple[str, ...] = ()
     unused_parameters: tuple[str, ...] = ()
+    in_app: bool = True
 
 
 def _reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None, problem=None):
@@ -91,6 +96,12 @@ GNSS = Method(
     # the lines of sight are geometry: no albedo, shadow or panels
     reads=("torques", "duration_s", "step_s"), unused_parameters=("A",))
 
+JOINT = Method(
+    name="solar+gnss", letter="S+G", label="solar-panel currents and GNSS visibility together",
+    data="panel currents and tracked GNSS satellites", build_problem=build_joint_problem,
+    reconstruct=reconstruct_joint, result_type=JointResult, attitude_frame="orbital",
+    J_unit="chi-square", reads=SOLAR.reads, in_app=False)
+
 TUMBLER = Method(
     name="tumbler", letter="T", label="free tumbler (Sun fixed in inertial space)",
     data="panel currents with relative times (BIRDS export)",
@@ -100,7 +111,7 @@ TUMBLER = Method(
     reads=("albedo", "panels"))
 
 #: The registered methods, by name. A new method is added here.
-REGISTERED: dict[str, Method] = {m.name: m for m in (SOLAR, GNSS, TUMBLER)}
+REGISTERED: dict[str, Method] = {m.name: m for m in (SOLAR, GNSS, JOINT, TUMBLER)}
 
 
 def method_of(case) -> Method:

@@ -224,7 +224,25 @@ def _restore_solar(case, telemetry, d):
         sigma_rel=d.number("sigma_rel"), noise_sigma=np.array(noise, dtype=float),
         model_error_sigma=_model_error(d, len(noise)),
         model_grid=problem.grid_currents(x[None, :])[0], model_raw=problem.raw_currents(x[None, :])[0],
-        outliers=outliers, search_path=_search_path(d))
+        outliers=outliers, search_path=_search_path(d), floor_chi2_p=_optional_number(d, "noise_floor_chi2_p"),
+        whiteness_p=_optional_number(d, "residual_whiteness_p"), sigma_check=_sigma_check(d))
+
+
+def _sigma_check(d):
+    """The saved check of the sigmas (empty when saved before it)."""
+    saved = d.doc.get("sigma_check")
+    if saved is None:
+        return {}
+    if not isinstance(saved, dict):
+        d.fail("sigma_check", f"expected a table, got {saved!r}")
+    sd = _Doc(saved, d.source, f"{d.where}.sigma_check")
+    return {k: math.nan if saved.get(k) is None else sd.number(k)
+            for k in ("half_arc_ratio", "bootstrap_d2", "bootstrap_p")}
+
+
+def _optional_number(d, key):
+    """A number the result may lack (saved before it was written, or null): NaN then."""
+    return math.nan if d.doc.get(key) is None else d.number(key)
 
 
 def _search_path(d):

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2 as chi2_distribution
 
 from workbench.core.arc import arc_grid, prepare_arc
 from workbench.core.environment import SHADOW_RADIUS_BAND_M, check_arc_epoch, shadow_edge
@@ -38,13 +39,15 @@ from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import (
     ROTATION_STEP_DEG,
     Minimum,
+    continue_search,
+    continued_minimum,
     final_estimate,
     fit_setup,
     progress_reporter,
     search_minima,
     start_minima,
 )
-from workbench.fit.statistics import central_jacobian
+from workbench.fit.statistics import central_jacobian, covariance, mahalanobis2
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series, sun_vector_series
 from workbench.io.case import Parameter
 from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
@@ -133,6 +136,9 @@ class Problem:
     #: the raw-sample geometry with the Lambertian albedo terms (:meth:`omitted_currents`),
     #: prepared on first use; not copied by ``dataclasses.replace``
     lambert_samples: object = field(default=None, init=False, repr=False, compare=False)
+    #: the end of the arc continuation's window, s (:func:`workbench.fit.search.continued_minimum`):
+    #: the raw samples after it are not used; None: the whole arc
+    window_s: float | None = None
     #: the Sun directions of the lit samples (:meth:`sun_series`), computed on first use
     sun_series_cache: object = field(default=None, init=False, repr=False, compare=False)
 
@@ -155,10 +161,13 @@ class Problem:
 
     @property
     def tested(self):
-        """(m, k) bool: measured raw residuals off the shadow edge (what the outlier test sees)."""
+        """(m, k) bool: measured raw residuals off the shadow edge (what the outlier test sees),
+        inside the continuation's window (:attr:`window_s`)."""
         ok = np.isfinite(self.y_raw)
         if self.edge is not None:
             ok &= ~self.edge[:, None]
+        if self.window_s is not None:
+            ok &= (self.samples.t <= self.window_s)[:, None]
         return ok
 
     @property
@@ -239,7 +248,7 @@ class Problem:
         dark = panel_currents_batch(*args, np.zeros(1), s.albedo_model, s.albedo_terms)
         return (lit - dark)[0]
 
-    def model_error_sigma(self, x, use=None):
+    def model_error_sigma(self, x, use=None, jac=None):
         """Model-error sigma per channel (k,) of a fit without albedo at ``x``, A.
 
         The albedo current left out (:meth:`omitted_currents`) minus what
@@ -247,14 +256,15 @@ class Problem:
         (:func:`workbench.fit.noise_floor.unabsorbed_model_error`); per channel
         ``b_k^2 = sum_i (M g)_ki^2 / (n_k (1 - n_free / n))`` over the raw
         residuals where ``use`` (default :attr:`use`), the rows of the test
-        it enters. None when the model is not simplified.
+        it enters (``jac``: their :meth:`residual_jacobian`, if already
+        computed). None when the model is not simplified.
         """
         if self.omitted_albedo is None:
             return None
         valid = self.use if use is None else np.asarray(use, dtype=bool)
         g = self.omitted_currents(x)
-        jac = central_jacobian(lambda X: self.raw_residuals(X, valid), np.asarray(x, dtype=float),
-                               steps(self.pmap))
+        if jac is None:
+            jac = self.residual_jacobian(x, valid)
         mg = np.full(g.shape, np.nan)
         mg[valid] = unabsorbed_model_error(jac, g[valid])
         n_k = valid.sum(axis=0)
@@ -302,15 +312,31 @@ class Problem:
         n_k = np.isfinite(residuals).sum(axis=0)
         return np.where(fill, [von_neumann_dof(n) for n in n_k], nu)
 
-    def floor_test(self, residuals, use=None, model_sigma=None):
+    def floor_test(self, residuals, use=None, model_sigma=None, jac=None):
         """The noise-floor test (:func:`workbench.fit.noise_floor.channel_floor_test`)
         of raw residuals (m, k) where ``use`` (default :attr:`use`): the
         channels' noise and its degrees of freedom, and, for a fit without
-        albedo, its model-error sigma ``model_sigma`` (k,) (:meth:`model_error_sigma`)."""
+        albedo, its model-error sigma ``model_sigma`` (k,) (:meth:`model_error_sigma`).
+        With the whiteness test of the residuals: a neighbouring wrong
+        motion can match the currents' size of misfit yet leave its
+        residuals following each other in a pattern (measured in
+        ``docs/validation.md``, "The whiteness test of method S"); ``jac``,
+        the Jacobian of :meth:`raw_residuals` where ``use``, gives the
+        correlation the fit itself leaves in them. Not with a model error:
+        the part of the left-out albedo the fit cannot absorb is a smooth
+        curve, not white noise."""
         use = self.use if use is None else use
         r = np.where(use, residuals, np.nan)
         return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
-                                  self.effective_noise_dof(r), model_sigma)
+                                  self.effective_noise_dof(r), model_sigma, whiteness=model_sigma is None,
+                                  jac=jac)
+
+    def residual_jacobian(self, x, use=None):
+        """Jacobian (m_used, n_free) of :meth:`raw_residuals` where ``use`` at ``x``
+        (central differences, one batched model call)."""
+        valid = self.use if use is None else np.asarray(use, dtype=bool)
+        return central_jacobian(lambda X: self.raw_residuals(X, valid), np.asarray(x, dtype=float),
+                                steps(self.pmap))
 
     def find_outliers(self, residuals):
         """The outlier test (:func:`workbench.fit.outliers.find_outliers`) on raw
@@ -541,6 +567,15 @@ class SolarResult(FitResult):
         The outlier test at the estimate (its ``mask`` the residuals left out).
     search_path : str
         Which search gave the estimate (``[de].start``, :data:`SEARCH_PATHS`).
+    floor_chi2_p, whiteness_p : float
+        The two tests ``floor_p`` combines: the residuals' chi-square and
+        their whiteness (:func:`workbench.fit.noise_floor.channel_floor_test`);
+        NaN in results saved before the whiteness test.
+    sigma_check : dict
+        The check that the sigmas describe the error (:func:`sigma_check`):
+        ``half_arc_ratio``, and ``bootstrap_d2`` with its ``bootstrap_p``
+        when the ratio asked for the bootstrap (NaN otherwise); empty in
+        results saved before the check.
     """
 
     J_smoothed: float
@@ -552,6 +587,16 @@ class SolarResult(FitResult):
     model_error_sigma: np.ndarray | None = None
     outliers: Outliers | None = None
     search_path: str = "differential evolution"
+    floor_chi2_p: float = math.nan
+    whiteness_p: float = math.nan
+    sigma_check: dict = field(default_factory=dict)
+
+    @property
+    def sigmas_described(self):
+        """False when the bootstrap of :func:`sigma_check` found the sigmas far too small
+        for the error; True when it was not needed, and for results saved before it."""
+        p = self.sigma_check.get("bootstrap_p", math.nan)
+        return not (math.isfinite(p) and p < ACCEPT_P)
 
     def robust_document(self):
         """``shadow_edge`` and ``outlier_test`` of the result JSON (``docs/formats.md``)."""
@@ -585,6 +630,10 @@ class SolarResult(FitResult):
             "J_smoothed": self.J_smoothed, "n_smoothed": self.n_smoothed,
             "de_objective": self.problem.fit_on if self.problem else None,
             "search_path": self.search_path})
+        doc = insert_after(doc, "noise_floor_noise_dof", {
+            "noise_floor_chi2_p": self.floor_chi2_p, "residual_whiteness_p": self.whiteness_p})
+        doc = insert_after(doc, "correlation", {"sigma_check": dict(
+            self.sigma_check, half_arc_limit=HALF_ARC_RATIO, sigmas_described=self.sigmas_described)})
         doc = insert_after(doc, "noise_floor_reached", {
             "noise_sigma_a": [float(s) for s in self.noise_sigma],
             "noise_source": self.problem.noise_source if self.problem else None,
@@ -627,10 +676,12 @@ def solar_minimum(problem, x, source):
     # polished without once there is one (:func:`find_sample_outliers`), else
     # those the outlier test leaves out here (a search minimum)
     use = problem.use if problem.outliers is not None else problem.tested & ~problem.find_outliers(r).mask
-    model_error = problem.model_error_sigma(x, use)
-    test = problem.floor_test(r, use=use, model_sigma=model_error)
+    jac = problem.residual_jacobian(x, use)
+    model_error = problem.model_error_sigma(x, use, jac)
+    test = problem.floor_test(r, use=use, model_sigma=model_error, jac=jac)
     return Minimum(x=np.array(x), J=J, J_raw=J_raw, chi2=test.reduced, q0=q0, source=source,
-                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof, model_error_sigma=model_error)
+                   p=test.p_value, dof=test.dof, noise_dof=test.noise_dof, model_error_sigma=model_error,
+                   chi2_p=test.chi2_p, whiteness_p=test.whiteness_p)
 
 
 #: Rounds of the outlier test and re-polish at the end of a fit (the set left
@@ -738,10 +789,22 @@ def solar_ambiguities(problem, x, minima, residuals, model_error=None):
     return ambiguity_report(best, cands, noise=f"per-panel noise sigma of the best fit ({problem.noise_source})")
 
 
+#: The half-arc test of :func:`sigma_check`, only a filter that spares the
+#: bootstrap where it is not needed: the largest ratio of a parameter's sigma
+#: from the first half of the arc to its sigma from the whole. A regular
+#: motion's attitude error grows in proportion to a rate error (each sample's
+#: information on a rate grows as t^2: 2^(3/2) = 2.8 for an evenly sampled
+#: arc), or as t^2 for an inertia error, and the correlations between the
+#: parameters add to that (measured: 11 on the sample case, 1.9-2.5 on four
+#: faster recovery truths); exponential growth, as in a chaotic tumble, gives
+#: thousands (7,600 on recovery truth 39).
+HALF_ARC_RATIO = 100.0
+
 #: The ``search_path`` of a result: which search gave the estimate.
 SEARCH_PATHS = {
     "de": "differential evolution",
     "sun-vector": "sun-vector",
+    "continuation": "sun-vector, arc continuation",
     "fallback": "sun-vector, then differential evolution",
     "no-sun": "differential evolution: fewer than three non-coplanar lit normals",
 }
@@ -820,6 +883,59 @@ def sun_vector_comparison(result):
     return compare_sun_vectors(problem, series, problem.pmap.vector(result.values))
 
 
+def sigma_check(problem, est, model_raw, cancel):
+    """Do the linearised sigmas of ``est`` describe its error? (method S)
+
+    The covariance of a least-squares fit assumes the chi-square is
+    quadratic over the region noise moves the minimum. For a motion whose
+    sensitivity to its parameters grows exponentially (a chaotic tumble
+    over thousands of degrees) the valley of the minimum can be far
+    narrower than that: recovery truth 39 has sigmas 8,000 times smaller
+    than its error. Two steps:
+
+    1. the half-arc ratio, free: the largest ratio of a parameter's sigma
+       from the Jacobian rows of the first half of the arc to its sigma
+       from all rows (:data:`HALF_ARC_RATIO`: what a regular motion gives);
+    2. above :data:`HALF_ARC_RATIO`, one parametric bootstrap draw: the
+       fit's own model plus new Gaussian noise of its noise sigma (seed
+       ``[de].seed``), refitted from the estimate by the arc continuation
+       (:func:`workbench.fit.search.continued_minimum`). With honest sigmas
+       the refit's offset ``d`` is a draw of the covariance, so
+       ``d^T C^-1 d`` is chi-square with ``n_free`` degrees of freedom
+       (B. Efron and R. J. Tibshirani, An Introduction to the Bootstrap,
+       Chapman and Hall, 1993, ch. 6); its p-value below
+       :data:`~workbench.fit.noise_floor.ACCEPT_P` flags the sigmas.
+
+    Returns
+    -------
+    dict
+        ``half_arc_ratio``; ``bootstrap_d2`` and ``bootstrap_p`` (NaN
+        when not needed).
+    """
+    pmap = problem.pmap
+    use = problem.use
+    res = (model_raw - np.nan_to_num(problem.y_raw))[use]
+    first = np.broadcast_to(problem.samples.t[:, None], use.shape)[use] <= 0.5 * float(problem.arc.t[-1])
+    sig_half = np.sqrt(np.maximum(np.diag(covariance(est.jac[first], res[first], pmap.n_free)[0]), 0.0))
+    sig = np.sqrt(np.maximum(np.diag(est.cov), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = float(np.nanmax(np.where(sig > 0, sig_half / sig, np.nan)))
+    out = {"half_arc_ratio": ratio, "bootstrap_d2": math.nan, "bootstrap_p": math.nan}
+    if not ratio > HALF_ARC_RATIO:
+        return out
+    saved, outliers = problem.y_raw, problem.outliers
+    rng = np.random.default_rng(problem.case.de.seed)
+    noise = problem.effective_noise(model_raw - saved)
+    try:
+        problem.y_raw = np.where(np.isfinite(saved), model_raw + rng.normal(0.0, 1.0, saved.shape) * noise, np.nan)
+        refit = continued_minimum(problem, est.x, solar_minimum, cancel, "bootstrap")
+    finally:
+        problem.y_raw, problem.outliers = saved, outliers
+    d2 = mahalanobis2(refit.x - est.x, sig, est.correlation)
+    out.update(bootstrap_d2=d2, bootstrap_p=float(chi2_distribution.sf(d2, pmap.n_free)))
+    return out
+
+
 def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     """The estimate of the Sun-vector start (``[de].start = "sun-vector"``), if it reaches the noise floor.
 
@@ -829,7 +945,9 @@ def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     then the current model: the fit polished, then turned about the Sun
     line at t0 and each turn polished until one reaches the noise floor
     (:func:`workbench.fit.search.start_minima`), the best polished on the
-    raw samples (:func:`workbench.fit.search.final_estimate`). Reports the
+    raw samples (:func:`workbench.fit.search.final_estimate`); when that
+    misses the floor, the arc continuation from it
+    (:func:`workbench.fit.search.continued_minimum`). Reports the
     stage of the dynamics fit to ``on_generation``.
 
     Returns
@@ -854,7 +972,23 @@ def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
                          label=", polished on raw samples")
     if est.final.at_floor or cancel.is_set():
         return est, SEARCH_PATHS["sun-vector"]
+    # a fast tumbler's valleys narrow over the arc: follow one from a short arc
+    search = continue_search(problem, search, est.x, solar_minimum, cancel, est.final.source)
+    if search.minima[0].at_floor and not cancel.is_set():
+        est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
+                             label="")
+        if est.final.at_floor:
+            return est, SEARCH_PATHS["continuation"]
     return None, SEARCH_PATHS["fallback"]
+
+
+def floor_words(m):
+    """The noise-floor test of the minimum ``m`` in words, for the result's message."""
+    test = f"reduced chi-square {m.chi2:.2f} at {m.dof} dof, p = {m.chi2_p:.2g}"
+    if not math.isfinite(m.whiteness_p):
+        return f"reduced chi-square {m.chi2:.2f} at {m.dof} dof, p = {m.p:.2g}"
+    return (f"{test}; residual whiteness p = {m.whiteness_p:.2g} (Ljung-Box); "
+            f"both together p = {m.p:.2g}")
 
 
 def _marked_fallback(on_generation):
@@ -913,12 +1047,18 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     model_error = final.model_error_sigma
     ambiguities = None if cancel.is_set() else solar_ambiguities(problem, x, search.minima,
                                                                   model_raw - problem.y_raw, model_error)
-    test = f"reduced chi-square {final.chi2:.2f} at {final.dof} dof, p = {final.p:.2g}"
+    test = floor_words(final)
     simplified = " with the model error of the albedo left out" if model_error is not None else ""
     message = search.message or (
         f"fit reached the noise floor ({test}{simplified})" if floor else
         f"fit did NOT reach the noise floor ({test} < {ACCEPT_P:g}{simplified}); "
         "the solution may be a local minimum")
+    check = {} if cancel.is_set() else sigma_check(problem, est, model_raw, cancel)
+    if check.get("bootstrap_p", 1.0) < ACCEPT_P:
+        message = (f"{message}; the sigmas do NOT describe this fit: refitted to its own model with new noise, "
+                   f"it moves {math.sqrt(check['bootstrap_d2']):.3g} of its sigmas (p = {check['bootstrap_p']:.2g}); "
+                   "the motion is so sensitive to its parameters that the valley of the minimum is narrower "
+                   "than the noise moves it")
     note = robust_note(problem, outliers)
     if note:
         message = f"{message}; {note}"
@@ -935,7 +1075,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         J_smoothed=float(np.sum(np.where(problem.w > 0, model_grid - np.nan_to_num(problem.y), 0.0) ** 2)),
         n_smoothed=problem.n_points, sigma_rel=sigma_fit / float(np.max(case.imax_a)),
         noise_sigma=problem.effective_noise(model_raw - problem.y_raw),
-        model_grid=model_grid, model_raw=model_raw, outliers=outliers, search_path=path)
+        model_grid=model_grid, model_raw=model_raw, outliers=outliers, search_path=path,
+        floor_chi2_p=final.chi2_p, whiteness_p=final.whiteness_p, sigma_check=check)
 
 
 def recovery_errors(result, truth, q0_true):

@@ -42,7 +42,7 @@ from workbench.fit.ambiguity import HEADLINE, ambiguity_line
 from workbench.fit.noise_floor import describe
 from workbench.io.atomic import write_text_atomic
 from workbench.io.case import PARAMETERS, TUMBLER_PARAMETERS
-from workbench.methods.registry import GNSS, TUMBLER, method_of_result
+from workbench.methods.registry import GNSS, JOINT, TUMBLER, method_of_result
 
 PANEL_COLORS = Category10_10
 #: The tools of the time-series figures (each adds its own hover tool).
@@ -395,6 +395,12 @@ def quality_html(result):
     status = "reached" if result.floor_reached else "NOT reached"
     if m is GNSS:
         return _gnss_quality_html(result, status)
+    if m is JOINT:
+        c, g = result.parts["currents"], result.parts["gnss_axes"]
+        return (f"<p>J = {result.J:.5g} (chi-square, each data type over its own noise) over {result.n_points} "
+                f"residual components; currents: reduced chi-square {c['chi2_reduced']:.3f}, p = "
+                f"{c['noise_floor_p']:.2g}; GNSS axes: reduced chi-square {g['chi2_reduced']:.3f}, p = "
+                f"{g['noise_floor_p']:.2g}; both{_test_words(result)}: noise floor {status}.</p>")
     unit = m.J_unit.replace("^2", "<sup>2</sup>")
     return (f"<p>J = {result.J:.5g} {unit} over {result.n_points} samples; "
             f"sigma_fit = {result.sigma_fit:.4g} A ({100 * result.sigma_rel:.2f} % of Imax); "
@@ -511,6 +517,15 @@ def result_layout(result, started_utc=None):
     if m is GNSS:
         sky, (fc, fn) = gnss_data_figures(pr, result=result)
         return column(head, table, fc, fn, gridplot(sky, ncols=4), conv, fa, fw, sizing_mode="stretch_width")
+    if m is JOINT:
+        # both data types' views: the currents and their residuals, the antenna axis and its sky plots
+        s = pr.solar
+        figs = currents_figures(s.samples.t, s.y_raw, result.case.panel_columns, t_grid=s.arc.t, y_smooth=s.y,
+                                t_model=result.t, y_model=result.model_grid)
+        sky, (fc, fn) = gnss_data_figures(pr.gnss, result=result)
+        return column(head, table, gridplot(figs, ncols=2, sizing_mode="stretch_width"),
+                      residual_figure(s.samples.t, s.y_raw - result.model_raw, result.case.panel_columns),
+                      fc, fn, gridplot(sky, ncols=4), conv, fa, fw, sizing_mode="stretch_width")
     tel_t = pr.samples.t
     figs = currents_figures(tel_t, pr.y_raw, result.case.panel_columns, t_grid=pr.arc.t, y_smooth=pr.y,
                             t_model=result.t, y_model=result.model_grid)

@@ -1,0 +1,396 @@
+"""Method S+G: one fit of the panel currents and the GNSS tracking log with one dynamics model.
+
+Each method alone has a blind direction (``docs/design.md``, section 8):
+method S cannot see a rotation about the Sun line when albedo and magnetic
+signals are weak, and nothing in eclipse; method G cannot tell the motion
+from its exact twin (180 deg about the antenna axis, the two other rates
+reversed). The currents fix the Sun direction in body axes, the log the
+antenna axis in the orbital frame: together they fix the attitude.
+
+The fit minimises the sum of the two chi-squares, each data type whitened by
+its own noise (the two likelihoods of independent data multiply):
+
+    chi2(b) = sum_ik (r_ik / sigma_k)^2 + sum_t |zeta_t - eta_t|^2 / (c sigma_a^2 / 2)
+
+with the per-panel current noise ``sigma_k`` (the case's, or the smoothing
+spline's estimate) and the axis estimator's expected error ``sigma_a`` with
+the variance factor ``c`` of its correlated errors on this geometry (the
+parametric bootstrap of :meth:`workbench.methods.gnss.GnssProblem.axis_error_law`).
+The free parameters are those of method S (method G's are among them).
+The search: the Sun-vector start of method S, turned about the Sun line and
+to the antenna twin of each turn, polished on both data; the DE search on
+the joint chi-square when that misses the noise floor of either part.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import stats
+
+from workbench.core.errors import InputError
+from workbench.core.forward import check_inertia
+from workbench.core.frames import attitude_matrix, rotate
+from workbench.core.sensors import antenna_axis_orbital
+from workbench.fit.ambiguity import Candidate, ambiguity_report
+from workbench.fit.attitude import initial_quaternion
+from workbench.fit.noise_floor import ACCEPT_P
+from workbench.fit.polish import polish
+from workbench.fit.results import FitResult, insert_after, jsonable
+from workbench.fit.search import Minimum, final_estimate, fit_setup, search_minima, start_minima
+from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series
+from workbench.io.telemetry import read_gnss_log
+from workbench.methods.gnss import axis_twin, build_gnss_problem
+from workbench.methods.solar import (
+    PARTNER_NFEV,
+    SEARCH_PATHS,
+    SUN_LINE_PARTNER_STEP_DEG,
+    build_problem,
+    floor_words,
+    sun_line_rotations,
+)
+
+#: The ``search_path`` of a joint result.
+JOINT_PATHS = {"de": SEARCH_PATHS["de"], "sun-vector": SEARCH_PATHS["sun-vector"],
+               "fallback": SEARCH_PATHS["fallback"], "no-sun": SEARCH_PATHS["no-sun"]}
+
+
+@dataclass
+class JointData:
+    """Already-read data of a method-S+G case: the currents and the tracked-satellite log."""
+
+    currents: object       # workbench.io.telemetry.Telemetry
+    log: object            # workbench.io.telemetry.GnssLog
+
+
+@dataclass
+class JointProblem:
+    """A method-S+G fit: the method-S and method-G problems of one case, one parameter map.
+
+    Has the interface the search, polish and covariance need (``case``,
+    ``pmap``, ``arc``, ``objective``, ``raw_residuals``, ``grid_residuals``,
+    ``fit_on``, ``evaluations``).
+
+    Attributes
+    ----------
+    solar : workbench.methods.solar.Problem
+    gnss : workbench.methods.gnss.GnssProblem
+        Its ``pmap`` is the solar problem's.
+    sigma_s : ndarray (k,)
+        Current noise per panel, A.
+    sigma_axis : float
+        Expected error of the per-epoch axis estimates, rad (:meth:`weigh_axes`).
+    axis_variance : float
+        Their variance factor ``c`` (1: independent epochs).
+    """
+
+    solar: object
+    gnss: object
+    sigma_s: np.ndarray
+    sigma_axis: float = math.nan
+    axis_variance: float = 1.0
+    fit_on: str = "raw"
+
+    @property
+    def case(self):
+        return self.solar.case
+
+    @property
+    def pmap(self):
+        return self.solar.pmap
+
+    @property
+    def arc(self):
+        return self.solar.arc
+
+    @property
+    def evaluations(self):
+        """Candidates integrated (each is integrated once for each data type)."""
+        return self.solar.evaluations
+
+    @property
+    def n_raw(self):
+        return int(self.solar.use.sum()) + 2 * int(self.gnss.valid.sum())
+
+    def weigh_axes(self, x):
+        """Set :attr:`sigma_axis` and :attr:`axis_variance` from the axis estimator's
+        error law on the motion ``x`` (:meth:`~workbench.methods.gnss.GnssProblem.axis_error_law`)."""
+        rms, rho = self.gnss.axis_error_law(np.asarray(x, dtype=float))
+        self.sigma_axis = max(rms, 1e-6)
+        self.axis_variance = 1.0 + 2.0 * float(np.sum(np.square(rho)))
+
+    def solar_residuals(self, X):
+        """Whitened current residuals (S, m_used): ``r_ik / sigma_k``."""
+        pr = self.solar
+        col = np.broadcast_to(np.arange(pr.y_raw.shape[1]), pr.y_raw.shape)[pr.use]
+        return pr.raw_residuals(X) / self.sigma_s[col][None, :]
+
+    def gnss_residuals(self, X):
+        """Whitened axis residuals (S, 3 n_valid): ``(zeta - eta) / sqrt(c sigma_a^2 / 2)``."""
+        return self.gnss.axis_residuals(self.gnss.zeta(X)) / math.sqrt(0.5 * self.axis_variance
+                                                                         * self.sigma_axis ** 2)
+
+    def raw_residuals(self, X):
+        """Both whitened residual vectors, concatenated (S, m_used + 3 n_valid)."""
+        X = np.atleast_2d(X)
+        return np.hstack([self.solar_residuals(X), self.gnss_residuals(X)])
+
+    grid_residuals = raw_residuals
+
+    def objective(self, X):
+        """The joint chi-square of a population ``X`` (S, n_free)."""
+        X = np.atleast_2d(X)
+        r = self.raw_residuals(X)
+        J = np.einsum("sk,sk->s", r, r)
+        P = self.pmap.full(X)
+        J[~check_inertia(P["lambda"], P["mu"])] = np.inf
+        return J
+
+    def histories(self, X):
+        return self.solar.histories(X)
+
+
+def _read_log(case, log_path):
+    src = str(log_path)
+    if not log_path.is_file():
+        raise InputError(f"the GNSS log {log_path} does not exist", case.source, "key [gnss].log")
+    from workbench.core.constellations import load_constellations
+
+    epoch = case.start or read_gnss_log(log_path, time_column=case.time_column, source=src).epoch
+    const = load_constellations(case.constellations, epoch)
+    return read_gnss_log(log_path, time_column=case.time_column, epoch=epoch, known_ids=const.ids, source=src)
+
+
+def build_joint_problem(case, telemetry=None):
+    """Read the currents and the log of a method-S+G case and prepare both problems.
+
+    Parameters
+    ----------
+    case : workbench.io.case.Case
+        ``method = "solar+gnss"``, with ``[telemetry].file`` (currents) and
+        ``[gnss].log``.
+    telemetry : JointData, optional
+        Already-read data instead of the two files.
+
+    Returns
+    -------
+    JointProblem
+    """
+    if case.start is None or case.duration_s is None:
+        # both data types must be fitted on the same arc, from the same t = 0
+        raise InputError("method solar+gnss needs [case].start and [case].duration_s (one arc for both "
+                         "data types)", case.source, "key [case].start")
+    if telemetry is not None and not isinstance(telemetry, JointData):
+        raise TypeError("telemetry of method solar+gnss is a JointData (currents and log)")
+    if telemetry is None and case.gnss_log is None:
+        raise InputError("no tracked-satellite log: give [gnss].log", case.source, "key [gnss].log")
+    solar = build_problem(case, None if telemetry is None else telemetry.currents)
+    solar.fit_on = "raw"
+    log = telemetry.log if telemetry is not None else _read_log(case, case.gnss_log)
+    gnss = build_gnss_problem(case.replace(method="gnss", gnss_objective="axis"), log)
+    # one parameter vector: method S's (A and p do not move the antenna axis,
+    # and the dynamics, integrated on the same grid from the same t = 0, are the same)
+    gnss.pmap = solar.pmap
+    noise = np.asarray(solar.noise_sigma, dtype=float)
+    if not np.all(np.isfinite(noise)):
+        # channels the spline cannot resolve: its own estimate, an upper bound there
+        noise = np.where(np.isfinite(noise), noise, np.asarray(solar.resampled.noise_sigma, dtype=float))
+    return JointProblem(solar=solar, gnss=gnss, sigma_s=noise)
+
+
+@dataclass(frozen=True)
+class JointParts:
+    """The noise-floor tests of the two data types at one estimate."""
+
+    solar: object          # FloorTest of the currents
+    gnss: object           # FloorTest of the axis series
+
+    @property
+    def p_value(self):
+        """Both together (Fisher's method, as the whiteness test joins the chi-square of method S)."""
+        p = np.maximum([self.solar.p_value, self.gnss.p_value], 1e-300)
+        return float(stats.combine_pvalues(p, method="fisher").pvalue)
+
+
+def floor_parts(problem, x):
+    """The noise-floor test of each data type at ``x``: method S's (with its
+    whiteness test) and method G's (the bootstrap axis error)."""
+    pr = problem.solar
+    r = pr.raw_currents(x[None, :])[0] - pr.y_raw
+    solar = pr.floor_test(r, jac=pr.residual_jacobian(x))
+    return JointParts(solar=solar, gnss=problem.gnss.axis_floor_test(x))
+
+
+def joint_minimum(problem, x, source):
+    """The minimum at ``x``: the joint chi-square, and both floor tests combined."""
+    x = np.asarray(x, dtype=float)
+    parts = floor_parts(problem, x)
+    J = float(problem.objective(x[None, :])[0])
+    dof = parts.solar.dof + parts.gnss.dof
+    return Minimum(x=np.array(x), J=J, J_raw=J, chi2=(parts.solar.chi2_sum + parts.gnss.chi2_sum) / max(dof, 1),
+                   q0=initial_quaternion(problem.pmap, x), source=source, p=parts.p_value, dof=dof)
+
+
+def joint_rotations(problem, x):
+    """Candidates: ``x`` turned about the Sun line at t0 (method S's blind direction)
+    and the antenna twin of each turn (method G's), ``x`` itself first."""
+    turns = sun_line_rotations(problem.solar, x)
+    twins = [t for t in (axis_twin(problem.gnss, c) for c in turns) if t is not None]
+    return np.vstack([turns] + twins) if twins else turns
+
+
+def joint_candidate(problem, x, source):
+    """A :class:`~workbench.fit.ambiguity.Candidate` of the ambiguity report: the
+    joint chi-square; kept directions the Sun in body axes at the lit grid
+    times and the antenna axis in the orbital frame at the log epochs."""
+    x = np.asarray(x, dtype=float)
+    q, w = problem.histories(x[None, :])
+    lit = problem.arc.illum > 0.5
+    v = problem.pmap.values(x)
+    J = float(problem.objective(x[None, :])[0])
+    return Candidate(source=source, chi2=J, J=J, q0=q[0, 0], omega0_B=w[0, 0],
+                     values={n: v[n] for n in problem.pmap.free},
+                     kept={"sun_B": rotate(attitude_matrix(q[0][lit]), problem.arc.sun_O[lit]),
+                           "antenna_axis_O": problem.gnss.zeta(x[None, :])[0]})
+
+
+def joint_ambiguities(problem, x, minima):
+    """The ambiguity report of a joint fit: the blind partners of each method alone
+    (the Sun-line turns of method S, the antenna twin of method G), each polished
+    on both data, and the other distinct minima of the search."""
+    cands = [(c, f"the best solution turned {(i + 1) * SUN_LINE_PARTNER_STEP_DEG:.0f} deg about the Sun line")
+             for i, c in enumerate(sun_line_rotations(problem.solar, x, step_deg=SUN_LINE_PARTNER_STEP_DEG)[1:])]
+    twin = axis_twin(problem.gnss, x)
+    if twin is not None:
+        cands.append((twin, "the antenna twin: 180 deg about the antenna axis, two rates reversed"))
+    found = [joint_candidate(problem, polish(problem, c, on="raw", max_nfev=PARTNER_NFEV)[0], label + ", polished")
+             for c, label in cands]
+    found += [joint_candidate(problem, m.x, m.source) for m in minima[1:]]
+    return ambiguity_report(joint_candidate(problem, x, "best"), found,
+                            noise="each data type's own: the panels' current noise and the axis "
+                                  "estimator's expected error")
+
+
+@dataclass(kw_only=True)
+class JointResult(FitResult):
+    """The outcome of :func:`reconstruct_joint` (method S+G).
+
+    ``J`` is the joint chi-square over ``n_points`` residual components
+    (the currents used and three components per axis estimate).
+
+    Attributes
+    ----------
+    model_raw : ndarray (m, k)
+        Model currents at the raw sample times, A.
+    model_grid : ndarray (g, k)
+        Model currents on the model grid, A.
+    axis_fit : ndarray (n, 3)
+        Model antenna axis at the log epochs, orbital frame.
+    axis_model_O : ndarray (g, 3)
+        Model antenna axis on the model grid.
+    parts : dict
+        Per data type: its chi-square, degrees of freedom and noise-floor p-value.
+    search_path : str
+    """
+
+    model_raw: np.ndarray
+    model_grid: np.ndarray
+    axis_fit: np.ndarray
+    axis_model_O: np.ndarray
+    parts: dict
+    search_path: str = SEARCH_PATHS["de"]
+
+    def to_json(self):
+        """The result JSON document of ``docs/formats.md`` with the method-S+G fields."""
+        doc = self._document()
+        doc = insert_after(doc, "history", {"search_path": self.search_path})
+        p = self.problem
+        doc.update({
+            "method": "solar+gnss",
+            "J_unit": "chi-square (each data type over its own noise)",
+            "parts": self.parts,
+            "noise_sigma_a": [float(s) for s in p.sigma_s] if p is not None else None,
+            "axis_expected_error_deg": math.degrees(p.sigma_axis) if p is not None else None,
+            "axis_variance_factor": p.axis_variance if p is not None else None,
+        })
+        return jsonable(doc)
+
+
+def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, problem=None):
+    """Reconstruct the attitude motion from panel currents and a GNSS log together (method S+G).
+
+    Parameters and return as :func:`workbench.methods.solar.reconstruct_solar`
+    (``telemetry`` is a :class:`JointData`, ``problem`` a :class:`JointProblem`);
+    returns a :class:`JointResult`.
+    """
+    t_start = time.perf_counter()
+    problem = problem or build_joint_problem(case, telemetry)
+    case, de, pmap, cancel, ev0 = fit_setup(problem, cancel)
+
+    def rotations(v):
+        return joint_rotations(problem, v)
+
+    axis = "the Sun line and the antenna axis"
+    est, path = None, JOINT_PATHS["de"]
+    series = problem.solar.sun_series()
+    if de.start == "sun-vector" and series.n >= MIN_ESTIMATES:
+        x0, _ = fit_sun_series(problem.solar, series, cancel)
+        problem.weigh_axes(x0)
+        search = start_minima(problem, x0, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
+                              f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan", until_floor=True)
+        est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
+        path = JOINT_PATHS["sun-vector"]
+        if not (est.final.at_floor or cancel.is_set()):
+            est, path = None, JOINT_PATHS["fallback"]
+    elif de.start == "sun-vector":
+        path = JOINT_PATHS["no-sun"]
+    if est is None:
+        if math.isnan(problem.sigma_axis):
+            problem.weigh_axes(0.5 * (pmap.lower + pmap.upper))
+        search = search_minima(problem, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
+                               "rotation scan")
+        est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
+    # the axis weight at the estimate itself, and the polish again with it
+    if not cancel.is_set():
+        before = problem.sigma_axis
+        problem.weigh_axes(est.x)
+        if abs(problem.sigma_axis / before - 1.0) > 0.05:
+            est = final_estimate(problem, est.search, cancel, joint_minimum, "polish on both data", on="raw",
+                                 label="")
+    search, x, final = est.search, est.x, est.final
+    parts = floor_parts(problem, x)
+    ambiguities = None if cancel.is_set() else joint_ambiguities(problem, x, search.minima)
+    q, w = problem.histories(x[None, :])
+    J = float(est.res @ est.res)
+    n = len(est.res)
+    floor = final.at_floor
+    s_test = floor_words(replace(final, chi2=parts.solar.reduced, dof=parts.solar.dof, p=parts.solar.p_value,
+                                 chi2_p=parts.solar.chi2_p, whiteness_p=parts.solar.whiteness_p))
+    g_test = f"reduced chi-square {parts.gnss.reduced:.2f} at {parts.gnss.dof} dof, p = {parts.gnss.p_value:.2g}"
+    message = search.message or (
+        f"fit {'reached' if floor else 'did NOT reach'} the noise floor of both data (p = {final.p:.2g}"
+        f"{'' if floor else f' < {ACCEPT_P:g}'}; currents: {s_test}; GNSS axes: {g_test})"
+        + ("" if floor else "; the solution may be a local minimum"))
+    if de.start != "de":
+        message = f"{message}; search path: {path}"
+    zeta = problem.gnss.zeta(x[None, :])[0]
+    return JointResult(
+        case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
+        correlation=est.correlation, J=J, n_points=n, sigma_fit=math.sqrt(J / max(n - pmap.n_free, 1)),
+        chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
+        evaluations=problem.evaluations - ev0, wall_s=time.perf_counter() - t_start, history=search.history,
+        minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
+        message=message, problem=problem, ambiguities=ambiguities,
+        floor_p=final.p, floor_dof=final.dof, floor_noise_dof=math.inf,
+        model_raw=problem.solar.raw_currents(x[None, :])[0], model_grid=problem.solar.grid_currents(x[None, :])[0],
+        axis_fit=zeta,
+        axis_model_O=antenna_axis_orbital(q[0], problem.gnss.axis_B),
+        parts={"currents": {"chi2_reduced": parts.solar.reduced, "dof": parts.solar.dof,
+                            "noise_floor_p": parts.solar.p_value, "chi2_p": parts.solar.chi2_p,
+                            "residual_whiteness_p": parts.solar.whiteness_p},
+               "gnss_axes": {"chi2_reduced": parts.gnss.reduced, "dof": parts.gnss.dof,
+                             "noise_floor_p": parts.gnss.p_value}},
+        search_path=path)
