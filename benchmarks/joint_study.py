@@ -7,12 +7,15 @@ lasting 10, 15, 20 or 30 minutes, so that some arcs lie mostly in the
 Earth's shadow; both files simulated from it (0.01 A current noise, 2 %
 loss of lock) and fitted three times with the sample case's settings: the
 currents alone (method S), the log alone (method G) and both (S+G). Per
-variant the row has the attitude error at t0 (deg; for method G also modulo
-its exact twin), the largest rate error (deg/s), the noise-floor verdict,
+variant the row has the attitude error at t0 (deg; for methods G and S+G
+also modulo method G's exact twin, and whether the ambiguity report names
+that twin), the largest rate error (deg/s), the noise-floor verdict,
 whether the ambiguity report names a partner, ``e^T C^-1 e`` of the error
 under the reported covariance, and the Cramer-Rao bound of the attitude
 angles and rates at the truth (``(J^T J)^-1`` of the whitened residuals at
-the truth: the smallest covariance an unbiased estimator can have).
+the truth: the smallest covariance an unbiased estimator can have; inf for a
+parameter the data do not determine, such as any attitude angle of method S
+on an arc wholly in eclipse).
 
     python benchmarks/joint_study.py --draws 100 --out joint.csv
     python benchmarks/joint_study.py --summarise joint.csv
@@ -59,8 +62,12 @@ def crb(problem, x, names):
     whitened residuals of each part of the joint problem and of both."""
     def bound(resid):
         jac = central_jacobian(resid, x, steps(problem.pmap))
-        cov = np.linalg.pinv(jac.T @ jac)
-        sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        info = jac.T @ jac
+        w, v = np.linalg.eigh(info)
+        null = w <= 1e-12 * max(float(w.max()), 1e-300)
+        sig = np.sqrt(np.maximum(np.diag(np.linalg.pinv(info)), 0.0))
+        # a parameter with a component in the null space is not determined at all
+        sig[np.linalg.norm(v[:, null], axis=1) > 1e-6] = np.inf
         return {n: float(sig[problem.pmap.free.index(n)]) for n in names}
     return {"S": bound(problem.solar_residuals), "G": bound(problem.gnss_residuals),
             "S+G": bound(problem.raw_residuals)}
@@ -115,9 +122,12 @@ def run(n_draws, seed, out=None, first=0):
                 f"{label}_n_free": len(res.names), f"{label}_wall_s": wall,
                 f"{label}_crb_att_deg": math.degrees(max(bounds[label][n] for n in ("psi", "alpha", "phi"))),
                 f"{label}_crb_rate_deg_s": math.degrees(max(bounds[label][n] for n in ("wx", "wy", "wz")))})
-            if label == "G":
-                tw = twin_recovery_errors(res, case.truth, sim.q[0])
-                row["G_att_twin_deg"], row["G_is_twin"] = tw["attitude_deg"], bool(tw["twin"])
+            if label in ("G", "S+G"):
+                # method G's exact twin: a fit of the log alone is right if it is either
+                tw = twin_recovery_errors(res, case.truth, sim.q[0], axis_B=case.antenna_axis)
+                row[f"{label}_att_twin_deg"], row[f"{label}_is_twin"] = tw["attitude_deg"], bool(tw["twin"])
+                row[f"{label}_twin_reported"] = any("antenna" in p["source"] for p in
+                                                    (res.ambiguities or {}).get("partners", []))
         rows.append(row)
         print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
         if out:
@@ -136,13 +146,22 @@ def summarise(df):
             if a is None or a.dropna().empty:
                 continue
             floor = d[f"{v}_floor"].astype(bool)
+            if v == "G":
+                a = d["G_att_twin_deg"]      # modulo its exact twin
             parts.append(f"{v}: median attitude error {a.median():.2f} deg (90 % {a.quantile(0.9):.2f}), "
                          f"median CRB {d[f'{v}_crb_att_deg'].median():.2f} deg, at the floor "
                          f"{int(floor.sum())}, a partner reported {int((d[f'{v}_partners'] > 0).sum())}")
         if "S+G_att_deg" in d and "S_att_deg" in d and "G_att_twin_deg" in d:
-            better = np.fmin(d["S_att_deg"].fillna(np.inf), d["G_att_deg"].fillna(np.inf))
-            worse = d["S+G_att_deg"] > better + 1.0
-            parts.append(f"joint more than 1 deg worse than the better single method: {int(worse.sum())}")
+            # the better single method, each judged as it can be: G modulo its twin; the joint
+            # modulo the twin only where its own report names the twin as a partner
+            better = np.fmin(d["S_att_deg"].fillna(np.inf), d["G_att_twin_deg"].fillna(np.inf))
+            joint = np.where(d["S+G_twin_reported"].astype(bool), d["S+G_att_twin_deg"], d["S+G_att_deg"])
+            worse = joint > better + 1.0
+            flagged = worse & ~d["S+G_floor"].astype(bool)
+            parts.append(f"joint more than 1 deg worse than the better single method: {int(worse.sum())} "
+                         f"({int(flagged.sum())} of them flagged, not at the floor); joint twin unresolved "
+                         f"(reported) {int(d['S+G_twin_reported'].astype(bool).sum())}, G twin reported "
+                         f"{int(d['G_twin_reported'].astype(bool).sum())}")
         print("; ".join(parts))
     line(df, "all draws")
     line(df[df.duration_min <= 15], "arcs of 15 min or less")

@@ -271,6 +271,18 @@ def test_a_file_without_its_search_start_counts_as_made_by_de_alone(tmp_path, cl
     assert out.read_bytes() == before
 
 
+def test_a_method_s_file_judged_by_the_chi_square_alone_is_not_resumed(tmp_path, client):
+    # truth: the committed Sun-vector study, made before the whiteness test joined the
+    # noise-floor verdict; its rows and new ones would be judged by two tests
+    out = tmp_path / "mc-solar.parquet"
+    shutil.copy(ROOT / "benchmarks" / "results" / "mc-solar-400-sun-vector" / "mc-solar.parquet", out)
+    before = out.read_bytes()
+    case = load_case(ROOT / "data" / "aist-like" / "montecarlo.toml")
+    with pytest.raises(InputError, match="noise-floor test 'chi-square'"):
+        run_campaign(case, 400, out, client=client, progress=False)
+    assert out.read_bytes() == before
+
+
 def test_method_g_campaigns_resume_whatever_their_search_start(tmp_path, client):
     # method G does not read [de].start: a file recorded with start "de" (the
     # committed published-way study) resumes under today's default as a no-op

@@ -110,7 +110,9 @@ def test_each_method_alone_is_ambiguous_on_the_sample_and_the_joint_fit_is_not()
     assert any("antenna axis" in p["source"] for p in g.ambiguities["partners"])
     j = reconstruct(case)
     assert j.floor_reached and j.search_path == "sun-vector"
-    assert j.ambiguities["examined"] >= 4 and j.ambiguities["partners"] == []
+    # the Sun-line turns and the antenna twin were compared (those a polish brings back
+    # to the best count once), and none fits as well
+    assert j.ambiguities["examined"] >= 1 and j.ambiguities["partners"] == []
     limit = chi2.ppf(1.0 - 2.0 * norm.sf(3.0), len(j.names))
     assert _errors_over_sigma(j, case.truth) <= limit
     # each part at its own noise floor
@@ -129,3 +131,12 @@ def test_the_command_line_fits_both_files_and_reports_both_views(tmp_path):
     assert set(doc["parts"]) == {"currents", "gnss_axes"}
     page = (tmp_path / "r.html").read_text()
     assert "GNSS axes: reduced chi-square" in page and "solar-panel currents and GNSS visibility" in page
+
+
+def test_the_app_offers_neither_the_method_nor_its_sample():
+    # the app's forms take one data file: method S+G is command-line and library only
+    from workbench.app.case_card import method_options
+    from workbench.app.config import bundled_cases
+
+    assert "joint-demo" not in bundled_cases() and "aist-like" in bundled_cases()
+    assert "solar+gnss" not in method_options().values()

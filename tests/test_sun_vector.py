@@ -243,3 +243,13 @@ def test_sigmas_of_a_regular_motion_pass_the_sigma_check():
     assert np.isnan(result.sigma_check["bootstrap_p"]) and result.sigmas_described
     doc = result.to_json()
     assert doc["sigma_check"]["sigmas_described"] is True
+
+
+def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc():
+    # a window that starts late leaves the arc's first half without a sample (the check
+    # took no rows there and failed); it splits the samples' own span instead. Here that
+    # first half lies mostly in eclipse, so the ratio is large and the bootstrap runs
+    case = load_case(SAMPLE).replace(window_s=(2100.0, 4080.0))
+    result = reconstruct_solar(case)
+    assert result.sigma_check["half_arc_ratio"] > 1.0
+    assert np.isfinite(result.sigma_check["bootstrap_p"])

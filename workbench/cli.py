@@ -217,7 +217,7 @@ def cmd_simulate(args):
         return 0
     radius = None if args.shadow_radius_km is None else 1e3 * args.shadow_radius_km
     sim = simulate(case, seed=args.seed, noise_sigma=args.noise, shadow_radius_m=radius, spikes=args.spikes,
-                   spike_a=args.spike_size)
+                   spike_a=args.spike_size, loss_of_lock=args.loss_of_lock)
     tel, truth = write_simulation(sim, args.out)
     cur = getattr(sim, "currents", sim) if method_of(case).letter == "S+G" else sim
     extra = f", {len(cur.spikes)} spikes of {cur.spike_a} A" if cur.spikes else ""

@@ -132,7 +132,7 @@ def truth_document(values, q0, omega0, extra=None):
 
 
 def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m=None, spikes=0,
-             spike_a=0.3):
+             spike_a=0.3, loss_of_lock=None):
     """Simulate the case's telemetry from its ``[truth]``.
 
     Parameters
@@ -154,6 +154,8 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m
         the noise (so the noise of a seed is the same with or without them).
     spike_a : float
         Size of a spike, A.
+    loss_of_lock : float, optional
+        Method G and S+G: overrides ``[gnss].loss_of_lock``.
 
     Returns
     -------
@@ -169,10 +171,11 @@ def simulate(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m
     if not math.isfinite(spike_a):
         raise InputError(f"spike size must be a finite number, got {spike_a}", "--spike-size")
     if method_of(case).letter == "G":
-        return simulate_gnss(case, seed=seed, sampling_s=sampling_s)
+        return simulate_gnss(case, seed=seed, sampling_s=sampling_s, loss_of_lock=loss_of_lock)
     if method_of(case).letter == "S+G":
         return simulate_joint(case, seed=seed, noise_sigma=noise_sigma, sampling_s=sampling_s,
-                              shadow_radius_m=shadow_radius_m, spikes=spikes, spike_a=spike_a)
+                              shadow_radius_m=shadow_radius_m, spikes=spikes, spike_a=spike_a,
+                              loss_of_lock=loss_of_lock)
     values = truth_values(case)
     if case.duration_s is None:
         raise InputError("give [case].duration_s to simulate", case.source, "key [case].duration_s")
@@ -381,15 +384,16 @@ class JointSimulation:
 
 
 def simulate_joint(case, seed=None, noise_sigma=0.01, sampling_s=None, shadow_radius_m=None, spikes=0,
-                   spike_a=0.3):
+                   spike_a=0.3, loss_of_lock=None):
     """Simulate both files of a method-S+G case from its ``[truth]``: the currents
     (:func:`simulate`, seed ``seed``) and the log (:func:`simulate_gnss`, seed
     ``seed + 1``, so that the loss-of-lock draws are not the noise's stream;
-    interval ``[gnss].sampling_s``, default the currents')."""
+    interval ``[gnss].sampling_s``, default the currents'; ``loss_of_lock``
+    overrides ``[gnss].loss_of_lock``)."""
     seed = case.de.seed if seed is None else seed
     cur = simulate(case.replace(method="solar"), seed=seed, noise_sigma=noise_sigma, sampling_s=sampling_s,
                    shadow_radius_m=shadow_radius_m, spikes=spikes, spike_a=spike_a)
-    log = simulate_gnss(case.replace(method="gnss"), seed=seed + 1,
+    log = simulate_gnss(case.replace(method="gnss"), seed=seed + 1, loss_of_lock=loss_of_lock,
                         sampling_s=case.gnss_sampling_s or sampling_s or case.sampling_s)
     return JointSimulation(currents=cur, gnss=log)
 

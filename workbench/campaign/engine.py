@@ -24,7 +24,15 @@ from pathlib import Path
 from typing import Any
 
 from workbench.campaign.draws import draw_initial_state
-from workbench.campaign.store import CampaignWriter, campaign_meta, parts_folder, read_results, write_results
+from workbench.campaign.store import (
+    NOISE_FLOOR_TEST,
+    UNRECORDED_FLOOR_TEST,
+    CampaignWriter,
+    campaign_meta,
+    parts_folder,
+    read_results,
+    write_results,
+)
 from workbench.campaign.studies import check_variants, study_case, study_for
 from workbench.core.errors import InputError
 
@@ -239,6 +247,12 @@ def _plan(case, runs, out, variants, seed, noise_sigma):
             raise InputError(f"was made with [de].start = {_search_start(old_meta)!r}, this campaign has "
                              f"{case.de.start!r}: resume with the same settings or use another --out",
                              str(out))
+        if case.method == "solar" and old_meta.get("noise_floor_test", UNRECORDED_FLOOR_TEST) != NOISE_FLOOR_TEST:
+            # rows of one file must share one verdict
+            raise InputError(f"was made with the noise-floor test "
+                             f"{old_meta.get('noise_floor_test', UNRECORDED_FLOOR_TEST)!r}, this workbench "
+                             f"tests {NOISE_FLOOR_TEST!r}: resume with the version that made it or use another "
+                             "--out", str(out))
         meta["variants"] = list(dict.fromkeys(old_meta.get("variants", []) + list(variants)))
         rows = old.to_dict("records")
     have = {}

@@ -328,6 +328,13 @@ class CampaignWriter:
         _remove_parts(self.path, last)
 
 
+#: What decides a row's noise-floor verdict (method S: the chi-square and, since it
+#: was added, the whiteness of the residuals; docs/design.md, section 9). A file
+#: without it was made with the chi-square alone.
+NOISE_FLOOR_TEST = "chi-square and residual whiteness"
+UNRECORDED_FLOOR_TEST = "chi-square"
+
+
 def campaign_meta(case, seed, noise_sigma, variants):
     try:
         case_doc = case_to_dict(case)
@@ -336,4 +343,4 @@ def campaign_meta(case, seed, noise_sigma, variants):
     return {"method": case.method, "case_name": case.name, "seed": int(seed),
             "noise_sigma_a": float(noise_sigma), "variants": list(variants),
             "max_rate_deg_s": study_for(case).max_rate_deg_s,
-            "duration_s": case.duration_s, "case": case_doc}
+            "duration_s": case.duration_s, "case": case_doc, "noise_floor_test": NOISE_FLOOR_TEST}

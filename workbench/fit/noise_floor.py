@@ -353,8 +353,12 @@ def whiteness_p_value(z, lags=WHITENESS_LAGS, jac=None):
     c0 = max(float(np.sum(x * x)), float(n))
     hat = None
     if jac is not None:
-        a = np.asarray(jac, dtype=float).reshape(n, -1)
-        hat = a @ np.linalg.pinv(a.T @ a) @ a.T
+        a = np.asarray(jac, dtype=float)
+        if a.ndim != 2 or a.shape[0] != n:
+            raise ValueError(f"jac has {a.shape[0] if a.ndim else 0} rows for {n} residuals")
+        # H = b a^T with b = a (a^T a)^+: only the lagged pairs' entries are needed,
+        # O(N n_free) per lag, never the N x N matrix
+        hat = (a @ np.linalg.pinv(a.T @ a), a)
         index = np.full(z.shape, -1)
         index[ok] = np.arange(n)
     q = 0.0
@@ -365,7 +369,8 @@ def whiteness_p_value(z, lags=WHITENESS_LAGS, jac=None):
             continue
         lag_sum = float(np.sum(x[k:] * x[:-k]))
         if hat is not None:
-            lag_sum += float(np.sum(hat[index[:-k][pair], index[k:][pair]]))
+            b, a = hat
+            lag_sum += float(np.einsum("ij,ij->", b[index[:-k][pair]], a[index[k:][pair]]))
         q += (lag_sum / c0) ** 2 * n * (n + 2) / n_k
     return float(stats.chi2.sf(q, h))
 
@@ -453,8 +458,13 @@ def channel_floor_test(residuals, sigma, n_free, noise_dof=None, model_sigma=Non
     if whiteness:
         with np.errstate(divide="ignore", invalid="ignore"):
             sd = np.sqrt(var)
-            jz = None if jac is None else np.asarray(jac, dtype=float) / np.broadcast_to(sd, r.shape)[valid][:, None]
-            white_p = whiteness_p_value(r / sd[None, :], jac=jz)
+            z = r / sd[None, :]
+            jz = None
+            if jac is not None:
+                # the Jacobian's rows of the present residuals; a channel of zero sigma drops out of both
+                jz = (np.asarray(jac, dtype=float) / np.broadcast_to(sd, r.shape)[valid][:, None])[
+                    np.isfinite(z)[valid]]
+            white_p = whiteness_p_value(z, jac=jz)
         if math.isfinite(white_p) and math.isfinite(chi2_p):
             # a p of exactly 0 (a chi-square beyond what doubles resolve) stays 0
             p_value = float(stats.combine_pvalues(np.maximum([chi2_p, white_p], 1e-300), method="fisher").pvalue)

@@ -21,7 +21,8 @@ reliably:
 A fit problem here is any object with ``case`` (its ``de`` settings),
 ``pmap``, ``objective``, ``raw_residuals``, ``grid_residuals``, ``fit_on``
 and the ``evaluations`` counter; the arc continuation also needs its
-``window_s`` (residuals after it left out) and ``arc``.
+``continuation_end_s`` (residuals after it left out), ``arc`` and, when
+the samples do not span the arc, ``sample_span()``.
 """
 
 from __future__ import annotations
@@ -286,13 +287,15 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
                   report=report)
 
 
-def continuation_windows(t_end, first=CONTINUATION_FIRST, ratio=CONTINUATION_RATIO):
-    """The window ends (s) of the arc continuation: ``first * t_end``, each
-    ``ratio`` times the last, up to ``t_end`` itself (the last)."""
-    ends, t = [], first * t_end
-    while t < t_end / ratio ** 0.5:
-        ends.append(t)
-        t *= ratio
+def continuation_windows(t_end, first=CONTINUATION_FIRST, ratio=CONTINUATION_RATIO, t_start=0.0):
+    """The window ends (s) of the arc continuation over the samples from ``t_start``
+    to ``t_end``: windows of ``first`` of that span, each ``ratio`` times the
+    last, up to ``t_end`` itself (the last)."""
+    span = t_end - t_start
+    ends, w = [], first * span
+    while w < span / ratio ** 0.5:
+        ends.append(t_start + w)
+        w *= ratio
     return ends + [float(t_end)]
 
 
@@ -314,15 +317,16 @@ def continued_minimum(problem, x, minimum, cancel, source):
     Minimum
         Labelled ``source`` plus ", arc continuation".
     """
-    ends = continuation_windows(float(problem.arc.t[-1]))
+    t0, t1 = problem.sample_span() if hasattr(problem, "sample_span") else (0.0, float(problem.arc.t[-1]))
+    ends = continuation_windows(t1, t_start=t0)
     try:
         for t_end in ends[:-1]:
             if cancel.is_set():
                 break
-            problem.window_s = t_end
+            problem.continuation_end_s = t_end
             x = polish(problem, x, on="raw")[0]
     finally:
-        problem.window_s = None
+        problem.continuation_end_s = None
     if not cancel.is_set():
         x = polish(problem, x, on="raw")[0]
     return minimum(problem, x, source + ", arc continuation")
@@ -330,9 +334,13 @@ def continued_minimum(problem, x, minimum, cancel, source):
 
 def continue_search(problem, search, x, minimum, cancel, source):
     """``search`` with the :func:`continued_minimum` from ``x`` among its minima
-    (reported to the progress as the stage "arc continuation")."""
+    (reported to the progress as the stage "arc continuation"); first when
+    it reaches the noise floor and the best so far does not (with a
+    whiteness test, the lowest J need not be the one at the floor)."""
     found = continued_minimum(problem, x, minimum, cancel, source)
     _merge(search.minima, [found])
+    if found.at_floor and not search.minima[0].at_floor:
+        search.minima[:] = [found] + [m for m in search.minima if m is not found]
     search.report("arc continuation", search.minima[0].x, search.minima[0].J)
     return search
 

@@ -50,11 +50,13 @@ def _finish(cov, blind):
     return cov, np.nan_to_num(corr)
 
 
-def covariance(jac, res, n_free, n_data=None):
+def covariance(jac, res, n_free, n_data=None, scaled=True):
     """Covariance of the estimate from the Jacobian, scaled by the residual.
 
     ``C = s^2 (J^T J)^-1`` with ``s^2 = sum(res^2) / (n_data - n_free)``
-    (Gauss-Markov; e.g. Press et al., Numerical Recipes, sec. 15.5). Uses
+    (Gauss-Markov; e.g. Press et al., Numerical Recipes, sec. 15.5); with
+    ``scaled=False`` ``(J^T J)^-1`` itself, for residuals already divided by
+    a known noise sigma (the Fisher information's inverse). Uses
     the pseudo-inverse through an SVD; a parameter the data do not
     determine at all gets an infinite sigma (null in the result JSON).
 
@@ -75,7 +77,7 @@ def covariance(jac, res, n_free, n_data=None):
     corr : ndarray (n_free, n_free)
     """
     m = len(res) if n_data is None else int(n_data)
-    s2 = float(res @ res) / max(m - n_free, 1)
+    s2 = float(res @ res) / max(m - n_free, 1) if scaled else 1.0
     inv, blind = _pseudo_inverse(jac)
     return _finish(s2 * inv, blind)
 

@@ -41,6 +41,7 @@ from workbench.fit.noise_floor import ACCEPT_P
 from workbench.fit.polish import polish
 from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import Minimum, final_estimate, fit_setup, search_minima, start_minima
+from workbench.fit.statistics import covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series
 from workbench.io.telemetry import read_gnss_log
 from workbench.methods.gnss import axis_twin, build_gnss_problem
@@ -152,6 +153,11 @@ class JointProblem:
     def histories(self, X):
         return self.solar.histories(X)
 
+    def estimate_covariance(self, x, jac, res):
+        """``(J^T J)^-1`` of the whitened residuals, unscaled: each data type is already over
+        its own noise (:func:`workbench.fit.statistics.covariance`, ``scaled=False``)."""
+        return covariance(jac, res, self.pmap.n_free, scaled=False)
+
 
 def _read_log(case, log_path):
     src = str(log_path)
@@ -191,8 +197,8 @@ def build_joint_problem(case, telemetry=None):
     solar.fit_on = "raw"
     log = telemetry.log if telemetry is not None else _read_log(case, case.gnss_log)
     gnss = build_gnss_problem(case.replace(method="gnss", gnss_objective="axis"), log)
-    # one parameter vector: method S's (A and p do not move the antenna axis,
-    # and the dynamics, integrated on the same grid from the same t = 0, are the same)
+    # one parameter vector: method S's (A does not move the antenna axis; the dynamics,
+    # the magnetic torque's p included, are integrated on the same grid from the same t = 0)
     gnss.pmap = solar.pmap
     noise = np.asarray(solar.noise_sigma, dtype=float)
     if not np.all(np.isfinite(noise)):
@@ -220,7 +226,8 @@ def floor_parts(problem, x):
     whiteness test) and method G's (the bootstrap axis error)."""
     pr = problem.solar
     r = pr.raw_currents(x[None, :])[0] - pr.y_raw
-    solar = pr.floor_test(r, jac=pr.residual_jacobian(x))
+    jac = pr.residual_jacobian(x)
+    solar = pr.floor_test(r, model_sigma=pr.model_error_sigma(x, jac=jac), jac=jac)
     return JointParts(solar=solar, gnss=problem.gnss.axis_floor_test(x))
 
 

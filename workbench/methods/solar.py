@@ -138,7 +138,7 @@ class Problem:
     lambert_samples: object = field(default=None, init=False, repr=False, compare=False)
     #: the end of the arc continuation's window, s (:func:`workbench.fit.search.continued_minimum`):
     #: the raw samples after it are not used; None: the whole arc
-    window_s: float | None = None
+    continuation_end_s: float | None = None
     #: the Sun directions of the lit samples (:meth:`sun_series`), computed on first use
     sun_series_cache: object = field(default=None, init=False, repr=False, compare=False)
 
@@ -162,12 +162,12 @@ class Problem:
     @property
     def tested(self):
         """(m, k) bool: measured raw residuals off the shadow edge (what the outlier test sees),
-        inside the continuation's window (:attr:`window_s`)."""
+        inside the continuation's window (:attr:`continuation_end_s`)."""
         ok = np.isfinite(self.y_raw)
         if self.edge is not None:
             ok &= ~self.edge[:, None]
-        if self.window_s is not None:
-            ok &= (self.samples.t <= self.window_s)[:, None]
+        if self.continuation_end_s is not None:
+            ok &= (self.samples.t <= self.continuation_end_s)[:, None]
         return ok
 
     @property
@@ -330,6 +330,11 @@ class Problem:
         return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
                                   self.effective_noise_dof(r), model_sigma, whiteness=model_sigma is None,
                                   jac=jac)
+
+    def sample_span(self):
+        """(first, last) time of the samples the fit uses, s (the arc continuation's span)."""
+        t = np.asarray(self.samples.t)[np.any(self.tested, axis=1)]
+        return (float(t[0]), float(t[-1])) if len(t) else (0.0, float(self.arc.t[-1]))
 
     def residual_jacobian(self, x, use=None):
         """Jacobian (m_used, n_free) of :meth:`raw_residuals` where ``use`` at ``x``
@@ -883,6 +888,16 @@ def sun_vector_comparison(result):
     return compare_sun_vectors(problem, series, problem.pmap.vector(result.values))
 
 
+def wrap_difference(pmap, d):
+    """A parameter difference ``d`` (n_free,) with the angles that span a whole turn
+    (psi, phi) wrapped into [-pi, pi)."""
+    d = np.array(d, dtype=float)
+    for j, n in enumerate(pmap.free):
+        if n in ("psi", "phi"):
+            d[j] = float(wrap_angle(d[j]))
+    return d
+
+
 def sigma_check(problem, est, model_raw, cancel):
     """Do the linearised sigmas of ``est`` describe its error? (method S)
 
@@ -894,8 +909,10 @@ def sigma_check(problem, est, model_raw, cancel):
     than its error. Two steps:
 
     1. the half-arc ratio, free: the largest ratio of a parameter's sigma
-       from the Jacobian rows of the first half of the arc to its sigma
-       from all rows (:data:`HALF_ARC_RATIO`: what a regular motion gives);
+       from the Jacobian rows of the first half of the samples' span to its
+       sigma from all rows (:data:`HALF_ARC_RATIO`: what a regular motion
+       gives); NaN, and no bootstrap, when either half has no more rows than
+       free parameters;
     2. above :data:`HALF_ARC_RATIO`, one parametric bootstrap draw: the
        fit's own model plus new Gaussian noise of its noise sigma (seed
        ``[de].seed``), refitted from the estimate by the arc continuation
@@ -915,12 +932,19 @@ def sigma_check(problem, est, model_raw, cancel):
     pmap = problem.pmap
     use = problem.use
     res = (model_raw - np.nan_to_num(problem.y_raw))[use]
-    first = np.broadcast_to(problem.samples.t[:, None], use.shape)[use] <= 0.5 * float(problem.arc.t[-1])
+    t_used = np.broadcast_to(problem.samples.t[:, None], use.shape)[use]
+    out = {"half_arc_ratio": math.nan, "bootstrap_d2": math.nan, "bootstrap_p": math.nan}
+    if not len(t_used):
+        return out
+    # the first half of the samples' span (a window or a late first sample moves it)
+    first = t_used <= 0.5 * (float(t_used.min()) + float(t_used.max()))
+    if min(int(first.sum()), int((~first).sum())) <= pmap.n_free:
+        return out
     sig_half = np.sqrt(np.maximum(np.diag(covariance(est.jac[first], res[first], pmap.n_free)[0]), 0.0))
     sig = np.sqrt(np.maximum(np.diag(est.cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = float(np.nanmax(np.where(sig > 0, sig_half / sig, np.nan)))
-    out = {"half_arc_ratio": ratio, "bootstrap_d2": math.nan, "bootstrap_p": math.nan}
+    out["half_arc_ratio"] = ratio
     if not ratio > HALF_ARC_RATIO:
         return out
     saved, outliers = problem.y_raw, problem.outliers
@@ -931,7 +955,9 @@ def sigma_check(problem, est, model_raw, cancel):
         refit = continued_minimum(problem, est.x, solar_minimum, cancel, "bootstrap")
     finally:
         problem.y_raw, problem.outliers = saved, outliers
-    d2 = mahalanobis2(refit.x - est.x, sig, est.correlation)
+    if cancel.is_set():
+        return out
+    d2 = mahalanobis2(wrap_difference(pmap, refit.x - est.x), sig, est.correlation)
     out.update(bootstrap_d2=d2, bootstrap_p=float(chi2_distribution.sf(d2, pmap.n_free)))
     return out
 
