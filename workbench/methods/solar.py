@@ -943,7 +943,8 @@ def sigma_check(problem, est, model_raw, cancel):
     sig_half = np.sqrt(np.maximum(np.diag(covariance(est.jac[first], res[first], pmap.n_free)[0]), 0.0))
     sig = np.sqrt(np.maximum(np.diag(est.cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = float(np.nanmax(np.where(sig > 0, sig_half / sig, np.nan)))
+        ratios = (sig_half / sig)[(sig > 0) & np.isfinite(sig)]
+    ratio = float(np.nanmax(ratios)) if np.any(~np.isnan(ratios)) else math.nan
     out["half_arc_ratio"] = ratio
     if not ratio > HALF_ARC_RATIO:
         return out
