@@ -293,6 +293,15 @@ class GnssProblem:
         vis = visible(zeta, self.g_O, ~self.usable, self.half_angle)
         return float(np.mean((vis != self.tracked)[self.usable]))
 
+def read_case_log(case, path):
+    """The tracked-satellite log ``path`` of ``case``, its satellites checked against the
+    case's constellations (at ``[case].start``, else the log's own first epoch)."""
+    src = str(path)
+    epoch = case.start or read_gnss_log(path, time_column=case.time_column, source=src).epoch
+    const = load_constellations(case.constellations, epoch)
+    return read_gnss_log(path, time_column=case.time_column, epoch=epoch, known_ids=const.ids, source=src)
+
+
 def build_gnss_problem(case, log=None, objective=None, estimator=None):
     """Read a method-G log, compute the geometry and the per-epoch axis estimates.
 
@@ -320,13 +329,7 @@ def build_gnss_problem(case, log=None, objective=None, estimator=None):
         if case.telemetry_file is None:
             raise InputError("no GNSS log: give [telemetry].file or --telemetry", case.source,
                              "key [telemetry].file")
-        src = str(case.telemetry_file)
-        epoch = case.start
-        if epoch is None:
-            epoch = read_gnss_log(case.telemetry_file, time_column=case.time_column, source=src).epoch
-        const = load_constellations(case.constellations, epoch)
-        log = read_gnss_log(case.telemetry_file, time_column=case.time_column, epoch=epoch,
-                            known_ids=const.ids, source=src)
+        log = read_case_log(case, case.telemetry_file)
     epoch = case.start or log.epoch
     t_raw = np.asarray(log.t_s, dtype=float) + (log.epoch - epoch).total_seconds()
     rows = np.arange(len(t_raw))

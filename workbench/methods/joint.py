@@ -43,8 +43,7 @@ from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import Minimum, final_estimate, fit_setup, search_minima, start_minima
 from workbench.fit.statistics import covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series
-from workbench.io.telemetry import read_gnss_log
-from workbench.methods.gnss import axis_twin, build_gnss_problem
+from workbench.methods.gnss import axis_twin, build_gnss_problem, read_case_log
 from workbench.methods.solar import (
     PARTNER_NFEV,
     SEARCH_PATHS,
@@ -53,10 +52,6 @@ from workbench.methods.solar import (
     floor_words,
     sun_line_rotations,
 )
-
-#: The ``search_path`` of a joint result.
-JOINT_PATHS = {"de": SEARCH_PATHS["de"], "sun-vector": SEARCH_PATHS["sun-vector"],
-               "fallback": SEARCH_PATHS["fallback"], "no-sun": SEARCH_PATHS["no-sun"]}
 
 
 @dataclass
@@ -160,14 +155,9 @@ class JointProblem:
 
 
 def _read_log(case, log_path):
-    src = str(log_path)
     if not log_path.is_file():
         raise InputError(f"the GNSS log {log_path} does not exist", case.source, "key [gnss].log")
-    from workbench.core.constellations import load_constellations
-
-    epoch = case.start or read_gnss_log(log_path, time_column=case.time_column, source=src).epoch
-    const = load_constellations(case.constellations, epoch)
-    return read_gnss_log(log_path, time_column=case.time_column, epoch=epoch, known_ids=const.ids, source=src)
+    return read_case_log(case, log_path)
 
 
 def build_joint_problem(case, telemetry=None):
@@ -341,7 +331,7 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
         return joint_rotations(problem, v)
 
     axis = "the Sun line and the antenna axis"
-    est, path = None, JOINT_PATHS["de"]
+    est, path = None, SEARCH_PATHS["de"]
     series = problem.solar.sun_series()
     if de.start == "sun-vector" and series.n >= MIN_ESTIMATES:
         x0, _ = fit_sun_series(problem.solar, series, cancel)
@@ -349,11 +339,11 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
         search = start_minima(problem, x0, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
                               f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan", until_floor=True)
         est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
-        path = JOINT_PATHS["sun-vector"]
+        path = SEARCH_PATHS["sun-vector"]
         if not (est.final.at_floor or cancel.is_set()):
-            est, path = None, JOINT_PATHS["fallback"]
+            est, path = None, SEARCH_PATHS["fallback"]
     elif de.start == "sun-vector":
-        path = JOINT_PATHS["no-sun"]
+        path = SEARCH_PATHS["no-sun"]
     if est is None:
         if math.isnan(problem.sigma_axis):
             problem.weigh_axes(0.5 * (pmap.lower + pmap.upper))
