@@ -13,9 +13,10 @@ that twin), the largest rate error (deg/s), the noise-floor verdict,
 whether the ambiguity report names a partner, ``e^T C^-1 e`` of the error
 under the reported covariance, and the Cramer-Rao bound of the attitude
 angles and rates at the truth (``(J^T J)^-1`` of the whitened residuals at
-the truth: the smallest covariance an unbiased estimator can have; inf for a
-parameter the data do not determine, such as any attitude angle of method S
-on an arc wholly in eclipse).
+the truth, :func:`workbench.methods.joint.cramer_rao_bounds`: the smallest
+covariance an unbiased estimator can have; inf for a parameter the data do
+not determine, such as any attitude angle of method S on an arc wholly in
+eclipse).
 
     python benchmarks/joint_study.py --draws 100 --out joint.csv
     python benchmarks/joint_study.py --summarise joint.csv
@@ -36,18 +37,18 @@ sys.path.insert(0, str(ROOT))
 
 from workbench.core.errors import InputError  # noqa: E402
 from workbench.core.frames import wrap_angle  # noqa: E402
-from workbench.fit.polish import steps  # noqa: E402
-from workbench.fit.statistics import central_jacobian, mahalanobis2  # noqa: E402
+from workbench.fit.statistics import mahalanobis2  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.methods import reconstruct, recovery_errors, twin_recovery_errors  # noqa: E402
-from workbench.methods.joint import build_joint_problem  # noqa: E402
+from workbench.methods.joint import build_joint_problem, cramer_rao_bounds  # noqa: E402
 from workbench.simulation import random_truth, simulate  # noqa: E402
 
 BOX = {"wx": (-1.5, 1.5), "wy": (-1.5, 1.5), "wz": (-1.5, 1.5), "psi": (0, 360), "alpha": (0, 180),
        "phi": (0, 360), "A": (0, 0.2), "lambda": (0.7, 1.5), "mu": (-0.5, 0.5)}
 DURATIONS_S = (600.0, 900.0, 1200.0, 1800.0)
 ORBIT_S = 5770.0
-ANGLES_RATES = ("psi", "alpha", "phi", "wx", "wy", "wz")
+#: Variant label -> its entry of :func:`workbench.methods.joint.cramer_rao_bounds`.
+BOUND_OF = {"S": "solar", "G": "gnss", "S+G": "solar+gnss"}
 
 
 def variants(case):
@@ -55,22 +56,6 @@ def variants(case):
     return {"S": case.replace(method="solar", gnss_log=None),
             "G": case.replace(method="gnss", telemetry_file=case.gnss_log, gnss_log=None),
             "S+G": case}
-
-
-def crb(problem, x, names):
-    """Cramer-Rao sigmas (by name) of ``names`` at the truth ``x``: from the
-    whitened residuals of each part of the joint problem and of both."""
-    def bound(resid):
-        jac = central_jacobian(resid, x, steps(problem.pmap))
-        info = jac.T @ jac
-        w, v = np.linalg.eigh(info)
-        null = w <= 1e-12 * max(float(w.max()), 1e-300)
-        sig = np.sqrt(np.maximum(np.diag(np.linalg.pinv(info)), 0.0))
-        # a parameter with a component in the null space is not determined at all
-        sig[np.linalg.norm(v[:, null], axis=1) > 1e-6] = np.inf
-        return {n: float(sig[problem.pmap.free.index(n)]) for n in names}
-    return {"S": bound(problem.solar_residuals), "G": bound(problem.gnss_residuals),
-            "S+G": bound(problem.raw_residuals)}
 
 
 def draw(base, rng, seed):
@@ -85,20 +70,20 @@ def draw(base, rng, seed):
     return case, sim
 
 
-def run(n_draws, seed, out=None, first=0):
+def run(n_draws, seed, out=None, first=0, only=None):
     base = load_case(ROOT / "data" / "joint-demo" / "case.toml")
     base.de.restarts = 2
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(n_draws):
         case, sim = draw(base, rng, seed + i)
-        if i < first:
+        if i < first or (only is not None and i not in only):
             continue
         data = sim.telemetry(f"draw {i}")
         problem = build_joint_problem(case, data)
         x_true = problem.pmap.vector(case.truth)
         problem.weigh_axes(x_true)
-        bounds = crb(problem, x_true, ANGLES_RATES)
+        bounds = cramer_rao_bounds(problem, x_true)
         lit = float(np.mean(problem.solar.samples.illum > 0.5))
         row = {"draw": i, "duration_min": case.duration_s / 60.0, "lit_fraction": lit,
                "w_norm_deg_s": math.degrees(math.sqrt(sum(case.truth[n] ** 2 for n in ("wx", "wy", "wz"))))}
@@ -120,8 +105,8 @@ def run(n_draws, seed, out=None, first=0):
                 f"{label}_partners": len((res.ambiguities or {}).get("partners", [])),
                 f"{label}_d2": mahalanobis2(e, [res.sigma[n] for n in res.names], res.correlation),
                 f"{label}_n_free": len(res.names), f"{label}_wall_s": wall,
-                f"{label}_crb_att_deg": math.degrees(max(bounds[label][n] for n in ("psi", "alpha", "phi"))),
-                f"{label}_crb_rate_deg_s": math.degrees(max(bounds[label][n] for n in ("wx", "wy", "wz")))})
+                f"{label}_crb_att_deg": math.degrees(max(bounds[BOUND_OF[label]][n] for n in ("psi", "alpha", "phi"))),
+                f"{label}_crb_rate_deg_s": math.degrees(max(bounds[BOUND_OF[label]][n] for n in ("wx", "wy", "wz")))})
             if label in ("G", "S+G"):
                 # method G's exact twin: a fit of the log alone is right if it is either
                 tw = twin_recovery_errors(res, case.truth, sim.q[0], axis_B=case.antenna_axis)
@@ -173,10 +158,12 @@ if __name__ == "__main__":
     ap.add_argument("--draws", type=int, default=10)
     ap.add_argument("--seed", type=int, default=2027)
     ap.add_argument("--first", type=int, default=0, help="skip the draws before this index")
+    ap.add_argument("--only", help="comma-separated draw indices: only these (of the first --draws)")
     ap.add_argument("--out", help="CSV file for the per-draw rows")
     ap.add_argument("--summarise", nargs="+", metavar="CSV", help="only print the totals of earlier runs")
     a = ap.parse_args()
     if a.summarise:
         summarise(pd.concat([pd.read_csv(f) for f in a.summarise]).drop_duplicates("draw"))
         sys.exit(0)
-    run(a.draws, a.seed, out=a.out, first=a.first)
+    run(a.draws, a.seed, out=a.out, first=a.first,
+        only=None if a.only is None else {int(i) for i in a.only.split(",")})

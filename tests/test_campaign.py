@@ -614,3 +614,80 @@ def test_app_campaign_tab_offers_the_variants_of_the_loaded_method():
     app.w_case.value = "aist-like"
     assert list(tab.w_variants.options) == list(SOLAR_VARIANTS)
     assert tab.w_variants.value == ["albedo", "no-albedo"]
+
+
+# --------------------------------------------------------------------------
+# method S+G: the currents alone, the log alone and both, on the same draws
+
+JOINT_CASE = ROOT / "data" / "joint-demo" / "case.toml"
+JOINT_RUNS = 2
+
+
+def test_the_joint_cramer_rao_bound_is_never_above_either_data_set_alone():
+    # truth: the Fisher informations of independent data add, I = I_S + I_G, so
+    # (I_S + I_G)^-1 <= I_S^-1 and <= I_G^-1 in every diagonal entry (Kay 1993,
+    # sec. 3.7); and a parameter the log cannot see (the albedo A) has no bound of its own
+    from workbench.methods.joint import build_joint_problem, cramer_rao_bounds
+
+    case = load_case(JOINT_CASE)
+    pr = build_joint_problem(case)
+    x = pr.pmap.vector(case.truth)
+    pr.weigh_axes(x)
+    b = cramer_rao_bounds(pr, x)
+    assert b["gnss"]["A"] == math.inf and math.isfinite(b["solar+gnss"]["A"])
+    for n in pr.pmap.free:
+        assert b["solar+gnss"][n] <= min(b["solar"][n], b["gnss"][n]) * (1 + 1e-9), n
+    # the sample's point: 17 lit samples leave the attitude of the currents alone weak
+    assert math.degrees(max(b["solar"][n] for n in ("psi", "alpha", "phi"))) > 10.0
+    assert math.degrees(max(b["solar+gnss"][n] for n in ("psi", "alpha", "phi"))) < 5.0
+
+
+@pytest.fixture(scope="module")
+def joint_seeded(client, tmp_path_factory):
+    """The method-S+G study of the sample case, two runs, a small DE (population 24,
+    at most 40 generations, one DE run)."""
+    text = JOINT_CASE.read_text()
+    for old, new in (("population = 140", "population = 24"), ("patience = 30", "patience = 8"),
+                     ("max_generations = 2000", "max_generations = 40\nrestarts = 1")):
+        assert old in text
+        text = text.replace(old, new)
+    d = tmp_path_factory.mktemp("mcj")
+    # the case's relative paths point into data/joint-demo
+    shutil.copytree(JOINT_CASE.parent, d / "joint-demo")
+    shutil.copytree(ROOT / "data" / "gnss", d / "gnss")
+    p = d / "joint-demo" / "small.toml"
+    p.write_text(text)
+    out = d / "joint.parquet"
+    df = run_campaign(load_case(p), JOINT_RUNS, out, client=client, progress=False)
+    return {"out": out, "df": df, "case_path": p}
+
+
+def test_joint_study_fits_each_draw_three_ways(joint_seeded, tmp_path):
+    df, meta = read_results(joint_seeded["out"])
+    assert meta["method"] == "solar+gnss" and meta["noise_sigma_a"] == 0.01      # the case's noise
+    assert sorted(set(zip(df.run, df.variant, strict=True))) == sorted(
+        (k, v) for k in range(JOINT_RUNS) for v in ("solar", "gnss", "solar+gnss"))
+    for k in range(JOINT_RUNS):
+        d = df[df.run == k]
+        # the same draw for the three: the state of (seed, run), the same bound-carrying data
+        st = draw_initial_state(meta["seed"], k, max_rate_deg_s=1.5)
+        assert np.allclose(d.wx_true_deg_s, math.degrees(st["wx"]), rtol=1e-12)
+        assert d.lit_fraction.nunique() == 1
+        by = d.set_index("variant")
+        # the informations add (the test above): the joint bound is the smallest
+        assert by.loc["solar+gnss", "crb_att_deg"] <= min(by.loc["solar", "crb_att_deg"],
+                                                         by.loc["gnss", "crb_att_deg"]) * (1 + 1e-9)
+    for col, _, _ in ERROR_COLUMNS:
+        assert np.isfinite(df[col]).all(), col
+    # the currents never score the twin; the others say which they are nearer
+    assert (df[df.variant == "solar"].twin == 0.0).all() and df.twin.isin([0.0, 1.0]).all()
+    # the report: the bounds table is the rows' medians, and `workbench report` prints it
+    rep = campaign_report(joint_seeded["out"], tmp_path / "rep")
+    b = rep["bounds"].set_index("variant")
+    for v in ("solar", "gnss", "solar+gnss"):
+        d = df[df.variant == v]
+        assert b.loc[v, "crb_att_median_deg"] == pytest.approx(d.crb_att_deg.median(), rel=1e-12)
+        assert b.loc[v, "within_bound"] == pytest.approx(np.mean(d.att_t0_deg <= 3 * d.crb_att_deg))
+    assert (tmp_path / "rep" / "bounds.csv").is_file()
+    assert "Cramer-Rao" in (tmp_path / "rep" / "report.html").read_text()
+    assert "solar+gnss" in campaign.format_bounds(rep["bounds"])

@@ -131,12 +131,3 @@ def test_the_command_line_fits_both_files_and_reports_both_views(tmp_path):
     assert set(doc["parts"]) == {"currents", "gnss_axes"}
     page = (tmp_path / "r.html").read_text()
     assert "GNSS axes: reduced chi-square" in page and "solar-panel currents and GNSS visibility" in page
-
-
-def test_the_app_offers_neither_the_method_nor_its_sample():
-    # the app's forms take one data file: method S+G is command-line and library only
-    from workbench.app.case_card import method_options
-    from workbench.app.config import bundled_cases
-
-    assert "joint-demo" not in bundled_cases() and "aist-like" in bundled_cases()
-    assert "solar+gnss" not in method_options().values()

@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 
+from workbench.core.errors import InputError
 from workbench.io.case import load_case
 from workbench.io.samples import sample_case
 from workbench.methods import reconstruct
@@ -45,3 +46,32 @@ def test_a_result_saved_before_the_shadow_edge_writes_no_edge_it_never_used(save
     assert again["shadow_edge"] is None
     # and saved again, it is shown again the same way
     assert restore_result(case, None, json.loads(json.dumps(again))).problem.edge is None
+
+
+def test_a_saved_solar_gnss_result_is_shown_again_as_it_was_saved():
+    # truth: the saved JSON itself. The restored result, its model evaluated once at the
+    # saved estimate with the saved weights, writes the same document again (the axis
+    # series and the currents from the same estimate), and its problem's joint
+    # chi-square there is the saved J.
+    case = load_case(sample_case("joint-demo"))
+    case.de.population, case.de.max_generations, case.de.restarts, case.de.min_generations = 12, 2, 1, 0
+    case.de.start = "de"
+    res = reconstruct(case)
+    doc = json.loads(json.dumps(res.to_json()))
+    back = restore_result(case, None, doc)
+    again = json.loads(json.dumps(back.to_json()))
+    assert again == doc
+    np.testing.assert_allclose(back.model_raw, res.model_raw, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(back.axis_fit, res.axis_fit, rtol=0, atol=1e-12)
+    J = float(back.problem.objective(back.x[None, :])[0])
+    assert J == pytest.approx(doc["J"], rel=1e-9)
+
+
+def test_a_saved_solar_gnss_result_without_its_parts_names_the_key():
+    case = load_case(sample_case("joint-demo"))
+    case.de.population, case.de.max_generations, case.de.restarts, case.de.min_generations = 12, 2, 1, 0
+    case.de.start = "de"
+    doc = json.loads(json.dumps(reconstruct(case).to_json()))
+    doc.pop("parts")
+    with pytest.raises(InputError, match=r"result\.parts"):
+        restore_result(case, None, doc)

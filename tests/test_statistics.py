@@ -29,6 +29,7 @@ from workbench.fit.statistics import (
     newey_west_lags,
     sample_scores,
     sandwich_covariance,
+    two_data_covariance,
 )
 
 
@@ -175,3 +176,36 @@ def test_sandwich_of_a_correct_gaussian_likelihood_is_the_known_covariance():
     H = X.T @ X / s ** 2
     cov, _ = sandwich_covariance(H, sample_scores(-X / s, r / s, np.arange(n)))
     np.testing.assert_allclose(np.diag(cov), np.diag(s ** 2 * np.linalg.inv(X.T @ X)), rtol=0.08)
+
+
+def test_two_data_sandwich_matches_the_spread_of_estimates_with_correlated_second_data():
+    # truth: the spread of 2000 least-squares estimates of a linear model (Monte Carlo).
+    # The first data set has white noise of the weight it is given; the second AR(1)
+    # errors (rho = 0.3) on slowly varying regressors, weighted as if white: its
+    # long-run variance is (1 + rho) / (1 - rho) = 1.86 times the white one, so the
+    # inverse information B^-1 understates the sigmas it carries by a factor
+    # sqrt(1.86) = 1.36, and the sandwich should not. Tolerance: 10 % on each sigma
+    # (Monte Carlo error 1.6 %, the Bartlett kernel's bias at 5 lags about 5 %).
+    rng = np.random.default_rng(11)
+    m1, m2, rho = 200, 300, 0.3
+    t = np.arange(m2)
+    j1 = np.column_stack([rng.normal(size=m1), 0.2 * rng.normal(size=m1), 0.2 * rng.normal(size=m1)])
+    j2 = np.column_stack([np.full(m2, 0.3), np.sin(t / 60.0), np.cos(t / 45.0)])
+    jac = np.vstack([j1, j2])
+    pinv = np.linalg.pinv(jac)
+    est, sand = [], []
+    for _ in range(2000):
+        e = np.empty(m2)
+        e[0] = rng.normal()
+        for i in range(1, m2):      # unit-variance AR(1)
+            e[i] = rho * e[i - 1] + math.sqrt(1 - rho ** 2) * rng.normal()
+        y = np.concatenate([rng.normal(size=m1), e])
+        x = pinv @ y
+        est.append(x)
+        res = y - jac @ x
+        sand.append(np.sqrt(np.diag(two_data_covariance(j1, j2, res[m1:], t)[0])))
+    spread = np.std(est, axis=0, ddof=1)
+    naive = np.sqrt(np.diag(np.linalg.inv(jac.T @ jac)))
+    assert np.all(np.abs(np.mean(sand, axis=0) / spread - 1.0) < 0.10), (np.mean(sand, axis=0), spread)
+    # the second data set carries parameters 1 and 2: there the inverse information is too small
+    assert np.all(naive[1:] / spread[1:] < 0.85), (naive, spread)

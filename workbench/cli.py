@@ -550,11 +550,13 @@ def cmd_montecarlo(args):
 def cmd_report(args):
     if args.out is not None:
         check_output(args.out, f"--out {args.out}", folder=True)
-    from workbench.campaign import format_comparison
+    from workbench.campaign import format_bounds, format_comparison
     from workbench.viz.figures import campaign_report
 
     rep = campaign_report(args.results, args.out)
     print(format_comparison(rep["comparison"]))
+    if rep["bounds"] is not None:
+        print(format_bounds(rep["bounds"]))
     for f in rep["files"]:
         print(f"wrote {f}")
     return 0

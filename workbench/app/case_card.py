@@ -1,5 +1,6 @@
-"""The sidebar's first card: pick a bundled case or the method, upload telemetry,
-load a case TOML (file or pasted) or a pasted TLE."""
+"""The sidebar's first card: pick a bundled case or the method, upload telemetry
+(method S+G: the currents and the tracked-satellite log, two uploads), load a
+case TOML (file or pasted) or a pasted TLE."""
 
 import html
 from pathlib import Path
@@ -13,13 +14,15 @@ def method_options():
     """Radio label -> method name of the registered methods that read their own
     kind of file (the free tumbler is chosen by a case's frame, not here)."""
     return {f"{m.letter} · {m.label}": m.name for m in REGISTERED.values()
-            if m.attitude_frame == "orbital" and m.in_app}
+            if m.attitude_frame == "orbital"}
 
 
 #: What the card asks for, by kind of case.
 METHOD_HELP = ("**Method**, then the **telemetry CSV** (S: a `time` column and one current column per panel, A; "
-               "G: a tracked-satellite log, columns `time` and `tracked`; a BIRDS-3 export: pick the case "
-               "`birds-uguisu`, the free tumbler, first):")
+               "G: a tracked-satellite log, columns `time` and `tracked`; S+G: the currents CSV here and the "
+               "log below; a BIRDS-3 export: pick the case `birds-uguisu`, the free tumbler, first):")
+#: The second upload's label (method S+G only).
+LOG_HELP = "**Tracked-satellite log** of method S+G (columns `time` and `tracked`):"
 TUMBLER_HELP = ("**Method {letter} · {label}**, chosen by the case's `frame = \"inertial-sun\"`. "
                 "Upload another **BIRDS-3 export** (`Time Stamp` and the panel currents in mA) to fit it "
                 "with this case's settings (the arc is `[telemetry].window_s` of the session).")
@@ -48,6 +51,9 @@ class CaseCard(pn.viewable.Viewer):
         self.w_case = pn.widgets.Select(label="Bundled case", options=cases, value=cases[0] if cases else None,
                                         sizing_mode="stretch_width")
         self.w_telemetry = pn.widgets.FileInput(accept=".csv,.txt", sizing_mode="stretch_width")
+        # method S+G's second file; hidden for the methods that read one
+        self.w_log = pn.widgets.FileInput(accept=".csv,.log,.txt", sizing_mode="stretch_width", visible=False)
+        self.log_help = pn.pane.Markdown(LOG_HELP, margin=(0, 10), visible=False)
         self.w_method = pn.widgets.RadioButtonGroup(options=method_options(), color="primary", variant="outline",
                                                     value="solar", sizing_mode="stretch_width")
         self.telemetry_info = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10))
@@ -63,6 +69,7 @@ class CaseCard(pn.viewable.Viewer):
         self.w_case.param.watch(lambda e: self._showing or self.on_load(
             lambda: session.load_bundled(e.new, self.data_dir)), "value")
         self.w_telemetry.param.watch(self._on_telemetry_upload, "value")
+        self.w_log.param.watch(self._on_log_upload, "value")
         self.w_toml_file.param.watch(self._on_toml_upload, "value")
         self.w_method.param.watch(self._on_method, "value")
         self.w_toml_apply.on_click(
@@ -75,7 +82,7 @@ class CaseCard(pn.viewable.Viewer):
             self.w_case,
             self.method_help,
             self.w_method, self.tumbler_method,
-            self.w_telemetry, self.telemetry_info,
+            self.w_telemetry, self.log_help, self.w_log, self.telemetry_info,
             pn.Card(pn.pane.Markdown("**Case TOML file:**", margin=(0, 10)), self.w_toml_file,
                     self.w_toml_text, self.w_toml_apply, self.w_tle_text, self.w_tle_apply,
                     title="Case file / orbit", collapsed=True, sizing_mode="stretch_width"),
@@ -86,7 +93,7 @@ class CaseCard(pn.viewable.Viewer):
 
     def inputs(self):
         """The widgets locked while a fit runs."""
-        return [self.w_case, self.w_telemetry, self.w_toml_file, self.w_toml_apply, self.w_tle_apply,
+        return [self.w_case, self.w_telemetry, self.w_log, self.w_toml_file, self.w_toml_apply, self.w_tle_apply,
                 self.w_method]
 
     def show(self, session):
@@ -99,6 +106,7 @@ class CaseCard(pn.viewable.Viewer):
         self.w_method.visible = self.method_help.visible = not tumbler
         self.w_tle_text.visible = self.w_tle_apply.visible = not tumbler
         self.tumbler_method.visible = tumbler
+        self.w_log.visible = self.log_help.visible = method.name == "solar+gnss"
         self.tumbler_method.object = TUMBLER_HELP.format(letter=method.letter, label=html.escape(method.label))
         name = Path(session.case.base_dir).name
         if name in self.w_case.options and self.w_case.value != name and \
@@ -118,6 +126,12 @@ class CaseCard(pn.viewable.Viewer):
             return
         name = self.w_telemetry.filename or "upload.csv"
         self.on_load(lambda: self.session.load_telemetry(event.new, name))
+
+    def _on_log_upload(self, event):
+        if event.new is None:
+            return
+        name = self.w_log.filename or "gnss_log.csv"
+        self.on_load(lambda: self.session.load_log(event.new, name))
 
     def _on_method(self, event):
         # the radio showing the case's own method is no switch

@@ -10,10 +10,7 @@ Panel's own websocket limit (``panel serve --websocket-max-message-size``,
 import os
 from pathlib import Path
 
-from workbench.core.errors import InputError
-from workbench.io.case import load_case
 from workbench.io.samples import DATA_DIR, sample_cases
-from workbench.methods import method_of
 
 #: The bundled data (``data/`` of a checkout, package data of an installed wheel).
 DATA = DATA_DIR
@@ -36,11 +33,6 @@ TUMBLER_DE_KEYS = ("population", "max_generations", "patience", "restarts", "see
 
 
 def bundled_cases(data_dir=DATA):
-    """Name -> path of every ``data/*/case.toml`` whose method the app takes (methods
-    S and G and the free tumbler, ``frame = "inertial-sun"``; not method S+G)."""
-    def in_app(path):
-        try:
-            return method_of(load_case(path)).in_app
-        except InputError:
-            return True     # listed: loading it shows its message, as for any case
-    return {name: p for name, p in sample_cases(data_dir).items() if in_app(p)}
+    """Name -> path of every ``data/*/case.toml`` (the app takes every registered method:
+    S, G, S+G and the free tumbler, ``frame = "inertial-sun"``)."""
+    return dict(sample_cases(data_dir))

@@ -1,4 +1,4 @@
-"""The Data tab: the telemetry as read and what the fit will see."""
+"""The Data tab: the telemetry as read and what the fit will see (method S+G: both of its files)."""
 
 import html
 
@@ -20,23 +20,35 @@ class DataTab(pn.viewable.Viewer):
         self.data_info = pn.pane.Markdown("", sizing_mode="stretch_width")
         self.data_table = pn.widgets.Tabulator(pd.DataFrame(), disabled=True, show_index=False,
                                                pagination="local", page_size=8, sizing_mode="stretch_width")
+        # method S+G's second file, the tracked-satellite log
+        self.log_heading = pn.pane.Markdown("#### Tracked-satellite log", visible=False)
+        self.log_table = pn.widgets.Tabulator(pd.DataFrame(), disabled=True, show_index=False, visible=False,
+                                              pagination="local", page_size=8, sizing_mode="stretch_width")
         self.data_plots = pn.Column(sizing_mode="stretch_width")
-        self._layout = pn.Column(self.data_info, self.data_table, self.data_plots, sizing_mode="stretch_width")
+        self._layout = pn.Column(self.data_info, self.data_table, self.log_heading, self.log_table,
+                                 self.data_plots, sizing_mode="stretch_width")
 
     def __panel__(self):
         return self._layout
 
     def show(self, session):
         """The session's telemetry: preview table and plots (the problem is prepared here)."""
+        joint = session.method().name == "solar+gnss"
+        currents, log = session.parts if joint else (session.telemetry, None)
+        self.data_table.value = session.telemetry_frame() if currents is not None else pd.DataFrame()
+        self.data_table.visible = currents is not None
+        self.log_table.value = session.log_frame() if log is not None else pd.DataFrame()
+        self.log_table.visible = self.log_heading.visible = log is not None
         if session.telemetry is None:
-            self.data_info.object = "### No telemetry\nUpload a telemetry CSV in the sidebar (*1 · Load*)."
-            self.data_table.value = pd.DataFrame()
-            self.data_table.visible = False
+            if joint:
+                what = (f"Upload {html.escape(session.missing())} in the sidebar (*1 · Load*): method S+G "
+                        f"fits both.\n\n{html.escape(session.telemetry_summary())}")
+            else:
+                what = "Upload a telemetry CSV in the sidebar (*1 · Load*)."
+            self.data_info.object = f"### No telemetry\n{what}"
             self.data_plots.objects = []
             return
         self.data_info.object = f"### Telemetry\n{html.escape(session.telemetry_summary())}"
-        self.data_table.value = session.telemetry_frame()
-        self.data_table.visible = True
         try:
             pr = session.prepare()
         except InputError as e:
@@ -45,6 +57,12 @@ class DataTab(pn.viewable.Viewer):
         name = session.method().name
         if name == "gnss":
             self._show_gnss(pr)
+        elif name == "solar+gnss":
+            # both data types of the one fit: the currents, then the log's geometry
+            self._show_currents(pr.solar, session.case.panel_columns)
+            currents = list(self.data_plots.objects)
+            self._show_gnss(pr.gnss)
+            self.data_plots.objects = currents + list(self.data_plots.objects)
         elif name == "tumbler":
             self._show_tumbler(session.telemetry, *pr)
         else:

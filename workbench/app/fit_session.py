@@ -40,6 +40,8 @@ from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
 from workbench.methods.export import result_aem
+from workbench.methods.joint import JointData, JointProblem
+from workbench.methods.registry import GNSS, JOINT
 from workbench.methods.restore import restorable, restore_result
 from workbench.methods.solar import Problem as SolarProblem
 from workbench.methods.solar import compare_sun_vectors
@@ -75,6 +77,43 @@ def _with_normals(case, telemetry):
     return dataclasses.replace(telemetry, normals_B=np.asarray(case.panels, dtype=float))
 
 
+def currents_problem(problem):
+    """The method-S problem of a prepared problem: itself (method S), its ``solar`` part
+    (method S+G), None for the others (no currents to draw live)."""
+    if isinstance(problem, JointProblem):
+        return problem.solar
+    return problem if isinstance(problem, SolarProblem) else None
+
+
+def _is_log(tel):
+    """Whether read telemetry is a tracked-satellite log (it has no currents)."""
+    return not hasattr(tel, "currents")
+
+
+def _log_frame(log):
+    return pd.DataFrame({"time (UTC)": pd.Series(log.utc()).dt.strftime("%Y-%m-%d %H:%M:%S"),
+                         "n tracked": [len(r) for r in log.tracked],
+                         "tracked": [" ".join(r) for r in log.tracked]})
+
+
+def _summary(tel):
+    """One read file in a line: its source, size and span."""
+    t0 = tel.epoch.strftime("%Y-%m-%d %H:%M:%S")
+    span = (tel.t_s[-1] - tel.t_s[0]) / 60.0
+    if _is_log(tel):
+        n = sum(len(r) for r in tel.tracked) / len(tel.tracked)
+        return (f"{tel.source}: {len(tel.t_s)} epochs, {len(tel.ids())} satellites, "
+                f"{n:.1f} tracked on average, from {t0} UTC over {span:.1f} min")
+    return (f"{tel.source}: {len(tel.t_s)} samples x {len(tel.columns)} panels, "
+            f"from {t0} UTC over {span:.1f} min")
+
+
+def _size(tel):
+    if _is_log(tel):
+        return f"{len(tel.t_s)} epochs of tracked GNSS satellites"
+    return f"{len(tel.t_s)} samples x {len(tel.columns)} panels"
+
+
 class Snapshot:
     """What the worker produced since the last :meth:`FitSession.drain`."""
 
@@ -102,6 +141,15 @@ class FitSession(BackgroundJob):
         self.telemetry_bytes = None
         self.telemetry_name = None
         self.telemetry_uploaded = False
+        # method S+G's second file, the tracked-satellite log ([gnss].log); kept over method
+        # switches so that a log the user uploaded is there again when S+G is picked again
+        self.log_bytes = None
+        self.log_name = None
+        self.log_uploaded = False
+        # method S+G: the two files as read (either None until it is loaded)
+        self.parts = (None, None)
+        # what a method switch set aside for a switch back (the [gnss] table, method S+G's currents)
+        self._aside = {}
         self.problem = None
         self.result = None
         self.status = "idle"       # idle | running | done | cancelled | error
@@ -154,7 +202,11 @@ class FitSession(BackgroundJob):
         elif self.telemetry_bytes is not None:
             # keep the user's upload when the new case names no readable file
             data = self.telemetry_bytes
-        if data is not None:
+        log = self._case_log(case)
+        parts = (None, None)
+        if method_of(case) is JOINT:
+            telemetry, parts = self._read_joint(case, data, name, *log[:2])
+        elif data is not None:
             telemetry = self._read_telemetry(data, name, case)
         # commit: only now does the session change
         self.base_case = case
@@ -163,7 +215,22 @@ class FitSession(BackgroundJob):
         self.problem = None
         self.telemetry, self.telemetry_bytes = telemetry, data
         self.telemetry_name, self.telemetry_uploaded = name, uploaded
+        self.log_bytes, self.log_name, self.log_uploaded = log
+        self.parts = parts
+        self._aside = {}
         self.forget_result()
+
+    def _case_log(self, case):
+        """The tracked-satellite log of a method-S+G case: ``(bytes, name, uploaded)`` of its
+        ``[gnss].log`` when that file exists, else the log the user uploaded (as for the telemetry)."""
+        f = case.gnss_log if method_of(case) is JOINT else None
+        if f is not None and Path(f).is_file():
+            if Path(f).stat().st_size > max_input_bytes():
+                raise InputError(f"the file is {Path(f).stat().st_size / 2**20:.0f} MB, more than the "
+                                 f"{max_input_bytes() / 2**20:.0f} MB limit (WORKBENCH_MAX_INPUT_MB)",
+                                 Path(f).name)
+            return Path(f).read_bytes(), Path(f).name, False
+        return self.log_bytes, self.log_name, self.log_uploaded
 
     def forget_result(self):
         """The inputs are new: the last run's result is not of them (the page keeps it in its history)."""
@@ -173,23 +240,62 @@ class FitSession(BackgroundJob):
 
     def set_method(self, method):
         """Switch the case between the methods of the registry that read their
-        own kind of file (S and G: the method's default parameters; the loaded
-        file is re-read in the new format)."""
+        own kind of file (the method's default parameters; the loaded file is
+        re-read in the new format).
+
+        Method S+G reads method S's currents and method G's log: switching to it
+        from G makes G's file its log (and from S+G to G the log G's file); the
+        ``[gnss]`` table and the currents method G does not read are set aside
+        for a switch back, so nothing loaded is lost.
+        """
         self._require_idle()
         doc = case_to_dict(self.base_case)
-        if doc["case"].get("method") == method:
+        old = doc["case"].get("method")
+        if old == method:
             return
         doc["case"]["method"] = method
         doc.pop("parameters", None)
-        if method != "gnss":
-            doc.pop("gnss", None)      # the [gnss] table belongs to method G
+        tel = doc.setdefault("telemetry", {})
+        gnss = doc.pop("gnss", None)
+        if gnss is not None:
+            self._aside["gnss"] = dict(gnss)
+        else:       # from method S: the table of the last G or S+G case, if any
+            gnss = dict(self._aside.get("gnss", {}))
+        to_joint_from_g = method == JOINT.name and old == GNSS.name
+        to_g_from_joint = method == GNSS.name and old == JOINT.name
+        if to_joint_from_g:
+            if "file" in tel:
+                gnss["log"] = tel.pop("file")      # method G's file is S+G's second one
+            if self._aside.get("currents_file"):
+                tel["file"] = self._aside["currents_file"]
+        elif to_g_from_joint:
+            self._aside["currents_file"] = tel.pop("file", None)
+            if "log" in gnss:
+                tel["file"] = gnss["log"]          # S+G's log is method G's one file
+        if method != JOINT.name:
+            gnss.pop("log", None)                   # only S+G reads a second file
+        if method in (GNSS.name, JOINT.name) and gnss:
+            doc["gnss"] = gnss
         case = case_from_dict(doc, source="method switch", base_dir=self.base_case.base_dir,
                               allowed_dirs=ALLOWED_DIRS)
         self.base_case = case
         self.case = case
         self.problem = None
         self.forget_result()
-        if self.telemetry_bytes is not None:
+        if to_joint_from_g:
+            # the loaded log moves to the log's slot; the currents set aside come back
+            self.log_bytes, self.log_name, self.log_uploaded = \
+                self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded
+            self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = \
+                self._aside.pop("currents", (None, None, False))
+        elif to_g_from_joint:
+            self._aside["currents"] = self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded
+            self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = \
+                self.log_bytes, self.log_name, self.log_uploaded
+        self.telemetry, self.parts = None, (None, None)
+        if method == JOINT.name:
+            self._parse_joint(case, method)
+        elif self.telemetry_bytes is not None:
             try:
                 self._parse_telemetry(case)
             except InputError as e:
@@ -197,6 +303,27 @@ class FitSession(BackgroundJob):
                 what = TELEMETRY_KINDS.get(method, "its telemetry")
                 raise InputError(f"method {method} needs {what}; the loaded file is not one ({e.message})",
                                  self.telemetry_name) from None
+
+    def _parse_joint(self, case, method):
+        """Read the two files of a method-S+G case after a method switch; a file that is not
+        of its kind is left out of the fit (its bytes stay) and named."""
+        currents = log = None
+        problems = []
+        if self.telemetry_bytes is not None:
+            try:
+                currents = self._read_telemetry(self.telemetry_bytes, self.telemetry_name, case)
+            except InputError as e:
+                problems.append((TELEMETRY_KINDS["solar"], e.message, self.telemetry_name))
+        if self.log_bytes is not None:
+            try:
+                log = self._read_log(self.log_bytes, self.log_name, case)
+            except InputError as e:
+                problems.append((TELEMETRY_KINDS["gnss"], e.message, self.log_name))
+        self.parts = (currents, log)
+        self.telemetry = JointData(currents, log) if currents is not None and log is not None else None
+        if problems:
+            what, message, name = problems[0]
+            raise InputError(f"method {method} needs {what}; the loaded file is not one ({message})", name)
 
     def apply_tle(self, text):
         """Replace the orbit by a pasted two- or three-line element set."""
@@ -219,17 +346,18 @@ class FitSession(BackgroundJob):
                              source)
 
     def load_telemetry(self, data, filename="upload.csv"):
-        """Read an uploaded telemetry CSV (bytes) with the case's columns."""
+        """Read an uploaded telemetry CSV (bytes) with the case's columns (method S+G: its
+        currents; :meth:`load_log` its log)."""
         self._require_idle()
         if data is None or len(data) == 0:
             raise InputError("the uploaded file is empty", filename, "row 1")
         self._check_size(data, filename)
-        old = self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded
+        old = self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded, self.parts
         self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = bytes(data), filename, True
         try:
             self._parse_telemetry()
         except InputError as e:
-            self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded = old
+            self.telemetry, self.telemetry_bytes, self.telemetry_name, self.telemetry_uploaded, self.parts = old
             if self.case.telemetry_format != "birds" and looks_like_birds(data):
                 raise InputError(f"{e.message}; it looks like a BIRDS-3 export: pick the bundled case "
                                  f"birds-uguisu (the free tumbler) first, then upload it", e.source,
@@ -238,22 +366,60 @@ class FitSession(BackgroundJob):
         self.problem = None
         self.forget_result()
 
+    def load_log(self, data, filename="gnss_log.csv"):
+        """Read an uploaded tracked-satellite log (bytes), the second file of method S+G.
+
+        On any error nothing changes (the log and the currents loaded before stay)."""
+        self._require_idle()
+        if method_of(self.case) is not JOINT:
+            raise InputError(f"method {self.case.method} reads one file: upload it as the telemetry",
+                             filename)
+        if data is None or len(data) == 0:
+            raise InputError("the uploaded file is empty", filename, "row 1")
+        self._check_size(data, filename)
+        log = self._read_log(bytes(data), filename, self.case)
+        self.log_bytes, self.log_name, self.log_uploaded = bytes(data), filename, True
+        self.parts = (self.parts[0], log)
+        self.telemetry = JointData(self.parts[0], log) if self.parts[0] is not None else None
+        self.problem = None
+        self.forget_result()
+
     def _parse_telemetry(self, case=None):
-        self.telemetry = self._read_telemetry(self.telemetry_bytes, self.telemetry_name, case or self.case)
+        case = case or self.case
+        if method_of(case) is JOINT:
+            self.telemetry, self.parts = self._read_joint(case, self.telemetry_bytes, self.telemetry_name,
+                                                          self.log_bytes, self.log_name)
+            return
+        self.telemetry = self._read_telemetry(self.telemetry_bytes, self.telemetry_name, case)
+
+    @classmethod
+    def _read_joint(cls, case, data, name, log_data, log_name):
+        """Method S+G's ``(JointData or None, (currents, log))`` from the two files' bytes
+        (either may be None: not loaded yet)."""
+        currents = None if data is None else cls._read_telemetry(data, name, case)
+        log = None if log_data is None else cls._read_log(log_data, log_name, case)
+        joint = JointData(currents, log) if currents is not None and log is not None else None
+        return joint, (currents, log)
 
     @staticmethod
-    def _read_telemetry(data, name, case):
-        """Telemetry (method S), a BIRDS export (``[telemetry].format = "birds"``)
-        or tracked-satellite log (method G) from bytes."""
+    def _read_log(data, name, case):
+        """A tracked-satellite log from bytes, its satellites checked against the case's
+        constellations (at ``[case].start``, else the log's own first epoch)."""
+        epoch = case.start
+        if epoch is None:
+            epoch = read_gnss_log(io.BytesIO(data), time_column=case.time_column, source=name).epoch
+        known = load_constellations(case.constellations, epoch).ids
+        return read_gnss_log(io.BytesIO(data), time_column=case.time_column, epoch=case.start,
+                             known_ids=known, source=name)
+
+    @classmethod
+    def _read_telemetry(cls, data, name, case):
+        """Telemetry (methods S and S+G: the currents), a BIRDS export
+        (``[telemetry].format = "birds"``) or tracked-satellite log (method G) from bytes."""
         if case.telemetry_format == "birds":
             return read_birds_csv(io.BytesIO(data), panels=case.panel_columns, source=name)
-        if method_of(case).name == "gnss":
-            epoch = case.start
-            if epoch is None:
-                epoch = read_gnss_log(io.BytesIO(data), time_column=case.time_column, source=name).epoch
-            known = load_constellations(case.constellations, epoch).ids
-            return read_gnss_log(io.BytesIO(data), time_column=case.time_column, epoch=case.start,
-                                 known_ids=known, source=name)
+        if method_of(case) is GNSS:
+            return cls._read_log(data, name, case)
         return read_telemetry_csv(io.BytesIO(data), case.panel_columns, time_column=case.time_column,
                                   epoch=case.start, source=name, **current_limits(case))
 
@@ -364,6 +530,8 @@ class FitSession(BackgroundJob):
         if self.telemetry_uploaded and self.telemetry_name:
             # the TOML download then names the uploaded file (placed beside it)
             doc["telemetry"]["file"] = self.telemetry_name
+        if self.method(self.base_case) is JOINT and self.log_uploaded and self.log_name:
+            doc.setdefault("gnss", {})["log"] = self.log_name
         case = case_from_dict(doc, source="settings", base_dir=self.base_case.base_dir,
                               allowed_dirs=ALLOWED_DIRS)
         self.model_parameters(case)     # the free tumbler's own checks (psi fixed, [tumbler])
@@ -394,40 +562,54 @@ class FitSession(BackgroundJob):
         """Build (and keep) the problem: smoothed series and the arc (the free
         tumbler: its ``(Session, ArcProblem)``)."""
         if self.telemetry is None:
-            raise InputError("no telemetry loaded: upload a telemetry CSV", "telemetry")
+            raise InputError(f"no telemetry loaded: upload {self.missing()}", "telemetry")
         self.problem = methods.build_problem(self.case, _with_normals(self.case, self.telemetry))
         return self.problem
 
     def telemetry_frame(self):
-        """The telemetry as read: UTC time and the currents (A), or the tracked ids."""
-        tel = self.telemetry
-        if not hasattr(tel, "currents"):
-            return pd.DataFrame({"time (UTC)": pd.Series(tel.utc()).dt.strftime("%Y-%m-%d %H:%M:%S"),
-                                 "n tracked": [len(r) for r in tel.tracked],
-                                 "tracked": [" ".join(r) for r in tel.tracked]})
+        """The telemetry as read: UTC time and the currents (A), or the tracked ids
+        (method S+G: its currents; :meth:`log_frame` its log)."""
+        tel = self.parts[0] if self.method() is JOINT else self.telemetry
+        if _is_log(tel):
+            return _log_frame(tel)
         df = pd.DataFrame(tel.currents, columns=list(tel.columns))
         df.insert(0, "time (UTC)", pd.Series(tel.utc()).dt.strftime("%Y-%m-%d %H:%M:%S"))
         return df
 
+    def log_frame(self):
+        """Method S+G: its tracked-satellite log as read (UTC time, count and ids of the tracked)."""
+        return _log_frame(self.parts[1])
+
+    def missing(self):
+        """What is still to load before a fit can run, in words ("" when nothing)."""
+        if self.case is not None and self.method() is JOINT:
+            what = [w for w, part in zip(("the panel currents", "the tracked-satellite log"), self.parts,
+                                         strict=True) if part is None]
+            return " and ".join(what)
+        return "" if self.telemetry is not None else "a telemetry CSV"
+
+    def telemetry_names(self):
+        """The loaded file names in words (method S+G: both)."""
+        if self.case is not None and self.method() is JOINT and self.log_name:
+            return f"{self.telemetry_name} and {self.log_name}"
+        return str(self.telemetry_name)
+
     def telemetry_summary(self):
+        if self.case is not None and self.method() is JOINT:
+            (currents, log), words = self.parts, []
+            words.append(_summary(currents) if currents is not None else "no panel currents loaded")
+            words.append(_summary(log) if log is not None else "no tracked-satellite log loaded")
+            return "; ".join(words)
         if self.telemetry is None:
             return "no telemetry loaded"
-        tel = self.telemetry
-        t0 = tel.epoch.strftime("%Y-%m-%d %H:%M:%S")
-        span = (tel.t_s[-1] - tel.t_s[0]) / 60.0
-        if not hasattr(tel, "currents"):
-            n = sum(len(r) for r in tel.tracked) / len(tel.tracked)
-            return (f"{tel.source}: {len(tel.t_s)} epochs, {len(tel.ids())} satellites, "
-                    f"{n:.1f} tracked on average, from {t0} UTC over {span:.1f} min")
-        return (f"{tel.source}: {len(tel.t_s)} samples x {len(tel.columns)} panels, "
-                f"from {t0} UTC over {span:.1f} min")
+        return _summary(self.telemetry)
 
     def telemetry_size(self):
         """How much telemetry there is, in words (for the status line)."""
         tel = self.telemetry
-        if not hasattr(tel, "currents"):
-            return f"{len(tel.t_s)} epochs of tracked GNSS satellites"
-        return f"{len(tel.t_s)} samples x {len(tel.columns)} panels"
+        if isinstance(tel, JointData):
+            return f"{_size(tel.currents)} and {_size(tel.log)}"
+        return _size(tel)
 
     # ---------------------------------------------------------------- the run
 
@@ -458,7 +640,7 @@ class FitSession(BackgroundJob):
         """
         self._require_idle()
         if self.telemetry is None:
-            raise InputError("no telemetry loaded: upload a telemetry CSV or pick a bundled case",
+            raise InputError(f"no telemetry loaded: upload {self.missing()} or pick a bundled case",
                              "telemetry")
         if not self.free_names():
             raise InputError("every parameter is fixed: tick 'estimate' for at least one",
@@ -477,10 +659,11 @@ class FitSession(BackgroundJob):
         telemetry = _with_normals(case, telemetry)
         problem = methods.build_problem(case, telemetry)
         series = None
-        if isinstance(problem, SolarProblem):
+        solar = currents_problem(problem)
+        if solar is not None:
             try:
                 # the Sun directions the lit panels give, drawn live against the current best's
-                series = problem.sun_series()
+                series = solar.sun_series()
             except Exception:  # noqa: BLE001 - the live plot is optional
                 log.exception("live Sun-vector series failed")
         with self._lock:
@@ -508,10 +691,10 @@ class FitSession(BackgroundJob):
     def _on_generation(self, p):
         model = sun = None
         now = time.monotonic()
-        problem = self.problem
+        problem = currents_problem(self.problem)
         # every report of a stage other than DE's generations (a few per run): each moves the best
         due = now - self._last_model_t >= MODEL_INTERVAL_S or p.stage != "de"
-        if due and isinstance(problem, SolarProblem) and p.best:
+        if due and problem is not None and p.best:
             self._last_model_t = now
             # called in the fit's own thread: the drawing's model calls are not the fit's evaluations
             evaluations = problem.evaluations
@@ -567,6 +750,8 @@ class FitSession(BackgroundJob):
                 "# Reproduce the run with:  workbench reconstruct case.toml"]
         if case.telemetry_file is not None:
             head.append(f"# (the telemetry file {Path(case.telemetry_file).name} must lie beside this file)")
+        if case.gnss_log is not None:
+            head.append(f"# (and the tracked-satellite log {Path(case.gnss_log).name})")
         return "\n".join(head) + "\n\n" + dump_case(case)
 
     # ---------------------------------------------------------------- session files
@@ -588,11 +773,20 @@ class FitSession(BackgroundJob):
         (:func:`workbench.app.session_file.write_session`)."""
         if self.case is None:
             raise InputError("no case loaded: nothing to save", "session")
-        tel = None
+        tel = log = None
         if self.telemetry_bytes is not None:
             tel = SavedTelemetry(self.telemetry_name or "telemetry.csv", self.telemetry_bytes,
                                  self.telemetry_uploaded)
-        return write_session(dump_case(self.case), list(runs), tel, self.case_folder())
+        if self.method() is JOINT and self.log_bytes is not None:
+            log = SavedTelemetry(self.log_name or "gnss_log.csv", self.log_bytes, self.log_uploaded)
+        return write_session(dump_case(self.case), list(runs), tel, self.case_folder(), gnss_log=log)
+
+    def run_log(self, case):
+        """``log_name`` and ``log_bytes`` of a run of ``case`` for the run history: method
+        S+G's tracked-satellite log (none for the other methods)."""
+        if method_of(case) is JOINT and self.log_bytes is not None:
+            return {"log_name": self.log_name, "log_bytes": self.log_bytes}
+        return {}
 
     def load_session_file(self, data, filename="session.wbsession.json", uploaded=True):
         """Restore the case, the telemetry and the runs of a session file.
@@ -619,6 +813,9 @@ class FitSession(BackgroundJob):
         trial = FitSession()
         trial.max_upload_bytes = self.max_upload_bytes
         trial._set_case(self._session_case(doc.case_toml, base, f"{filename}, case.toml"), f"session {filename}")
+        if doc.gnss_log is not None and trial.method() is JOINT:
+            trial.load_log(doc.gnss_log.data, doc.gnss_log.name)
+            trial.log_uploaded = doc.gnss_log.uploaded
         if doc.telemetry is not None:
             trial.load_telemetry(doc.telemetry.data, doc.telemetry.name)
             trial.telemetry_uploaded = doc.telemetry.uploaded
@@ -631,12 +828,20 @@ class FitSession(BackgroundJob):
             if run.telemetry_bytes is None:
                 raise InputError("a run to show again needs the telemetry it fitted", filename,
                                  f"key {where}.telemetry_sha256")
-            tel = _with_normals(case, self._read_telemetry(run.telemetry_bytes, run.telemetry_name, case))
+            if method_of(case) is JOINT:
+                if run.log_bytes is None:
+                    raise InputError("a run of method S+G to show again needs the tracked-satellite log it "
+                                     "fitted", filename, f"key {where}.gnss_log_sha256")
+                tel = self._read_joint(case, run.telemetry_bytes, run.telemetry_name, run.log_bytes,
+                                       run.log_name)[0]
+            else:
+                tel = _with_normals(case, self._read_telemetry(run.telemetry_bytes, run.telemetry_name, case))
             run.result = restore_result(case, tel, run.result_doc, source=filename, where=f"{where}.result")
         # commit: only now does the session change
         for k in ("base_case", "case", "case_label", "telemetry", "telemetry_bytes", "telemetry_name",
-                  "telemetry_uploaded"):
+                  "telemetry_uploaded", "log_bytes", "log_name", "log_uploaded", "parts"):
             setattr(self, k, getattr(trial, k))
+        self._aside = {}
         self.problem = None
         self.result = None
         self.run_case = None

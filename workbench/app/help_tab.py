@@ -13,9 +13,10 @@ HOW_TO = """
 ### How to use the workbench
 
 1. **Load** (sidebar, *1 · Load*): pick a bundled case (`aist-like`: method S, solar-panel currents;
-   `gnss-demo`: method G, GNSS visibility; `birds-uguisu`: the free tumbler on real BIRDS-3 telemetry),
-   or upload a telemetry CSV, a case TOML or a TLE. The **Data** tab shows what was read.
-2. **Method**: the method switch in *1 · Load* (S or G); the case decides the free tumbler.
+   `gnss-demo`: method G, GNSS visibility; `joint-demo`: method S+G, both in one fit; `birds-uguisu`: the
+   free tumbler on real BIRDS-3 telemetry), or upload a telemetry CSV (method S+G: also its tracked-satellite
+   log, a second upload), a case TOML or a TLE. The **Data** tab shows what was read.
+2. **Method**: the method switch in *1 · Load* (S, G or S+G); the case decides the free tumbler.
 3. **Parameters and settings** (*2 · Parameters*, *3 · Fit settings*, ...): tick *fit?* to estimate a
    parameter between *lower* and *upper*, untick it to fix it at *fixed at*; the DE and model settings.
 4. **Run fit**: the **Fit (live)** tab streams the best J per generation and the current best candidate.
@@ -25,8 +26,8 @@ HOW_TO = """
    method's plots. A changed setting marks the result as of the previous run until the next fit.
 7. **Downloads** (Result tab): the result JSON, the attitude history CSV and the case TOML that
    reproduces the run.
-8. **3-D view**: the spacecraft and its fitted attitude (method G: also the antenna cone and the lines of
-   sight) with a time player; it moves a cursor through the Result plots.
+8. **3-D view**: the spacecraft and its fitted attitude (methods G and S+G: also the antenna cone and the
+   lines of sight) with a time player; it moves a cursor through the Result plots.
 9. **Campaign**: a small Monte Carlo study of the loaded case: error histograms and a table as runs finish.
 """
 

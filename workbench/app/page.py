@@ -59,7 +59,7 @@ TUMBLER_NOTE = ("**Free-tumbler model** (`frame = \"inertial-sun\"`): the Sun fi
 
 #: The widgets of the cards and tabs a test or script reaches through the page, by component.
 WIDGETS = {
-    "case_card": ("w_case", "w_telemetry", "w_method", "telemetry_info", "w_toml_file", "w_toml_text",
+    "case_card": ("w_case", "w_telemetry", "w_log", "w_method", "telemetry_info", "w_toml_file", "w_toml_text",
                   "w_toml_apply", "w_tle_text", "w_tle_apply"),
     "params_card": ("w_params",),
     "de_card": ("w_population", "w_max_gen", "w_min_gen", "w_patience", "w_F", "w_cr", "w_tol", "w_restarts",
@@ -67,7 +67,7 @@ WIDGETS = {
     "model_card": ("w_albedo", "w_profile", "w_shadow", "w_torques", "w_duration", "w_step", "w_gap"),
     "panels_card": ("w_panels",),
     "fit_tab": ("progress", "bar", "conv_source", "conv_fig", "best_table", "live_pane"),
-    "data_tab": ("data_info", "data_table", "data_plots"),
+    "data_tab": ("data_info", "data_table", "log_table", "data_plots"),
     "result_tab": ("result_pane", "w_dl_json", "w_dl_csv", "w_dl_aem", "w_dl_toml"),
     "view3d": ("w_time", "w_source3d", "time_info", "view_frame"),
 }
@@ -256,7 +256,7 @@ class ReconApp(pn.viewable.Viewer):
         elif s.base_case is None:
             reason = "load a case"
         elif s.telemetry is None:
-            reason = "no telemetry loaded (upload a file under *1 · Load*)"
+            reason = f"no telemetry loaded (upload {s.missing()} under *1 · Load*)"
         elif self.problems.errors:
             n = len(self.problems.errors)
             reason = f"{n} setting{'s' if n > 1 else ''} to fix (listed below, marked in red)"
@@ -327,9 +327,10 @@ class ReconApp(pn.viewable.Viewer):
             text = (f"**Fitting** {html.escape(s.run_case.name)} (started {s.started_utc:%H:%M:%S} UTC) ... "
                     "press Stop to end it with the best so far.")
         elif s.telemetry is None:
-            text = f"Case **{html.escape(name)}** loaded; **no telemetry**: upload a CSV under *1 · Load*."
+            text = (f"Case **{html.escape(name)}** loaded; **no telemetry**: upload {html.escape(s.missing())} "
+                    "under *1 · Load*.")
         else:
-            text = (f"Case **{html.escape(name)}**, telemetry **{html.escape(str(s.telemetry_name))}** "
+            text = (f"Case **{html.escape(name)}**, telemetry **{html.escape(s.telemetry_names())}** "
                     f"({s.telemetry_size()}), {len(s.free_names())} free parameters.")
             r = s.result
             if s.status in ("done", "cancelled") and r is not None:

@@ -15,7 +15,8 @@ import panel as pn
 
 from workbench.app.panes import FIG_KEY, grid, hide_legends, sky_grid
 from workbench.methods import method_of_result, sun_vector_comparison
-from workbench.methods.registry import TUMBLER
+from workbench.methods.registry import JOINT, TUMBLER
+from workbench.methods.solar import compare_sun_vectors
 from workbench.viz.figures import (
     NOT_FITTED,
     SUN_FRAME_NOTE,
@@ -123,12 +124,14 @@ class ResultTab(pn.viewable.Viewer):
                                     max_width=1100), sizing_mode="stretch_width")]
 
     def _show_currents(self, r, with_time, head):
-        """Method S and the free tumbler: measured vs model per panel, residuals, attitude."""
-        pr = getattr(r, "problem", None)
+        """Methods S and S+G and the free tumbler: measured vs model per panel, residuals, attitude
+        (method S+G: also its antenna axis against the log, as in its report)."""
+        joint = method_of_result(r) is JOINT
+        pr = r.problem.solar if joint else getattr(r, "problem", None)
         cols = r.case.panel_columns
         tumbler = method_of_result(r) is TUMBLER
         conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit, per_stage=tumbler)
-        extra, key, frame, sun = [], FIG_KEY, "", []
+        extra, key, frame, sun, gnss, gnss_figs = [], FIG_KEY, "", [], [], []
         if tumbler:             # its ArcFit: the arc's samples as read, the model at them
             figs, res = tumbler_figures(r, width=340, height=240)
             key = ("Black dots: measured samples (what the fit sees, not smoothed) · coloured line: model; "
@@ -144,12 +147,15 @@ class ResultTab(pn.viewable.Viewer):
                 if not np.isfinite(y_raw[:, j]).any():
                     fig.title.text += " (no data)"
             res = residual_figure(t_raw, y_raw - model_raw, cols)
-            sun = self._sun_vector(r)
+            sun = self._sun_vector(r, pr)
+            if joint:
+                gnss, gnss_figs = self._gnss_views(r)
         res.name = "wb-residuals"       # found by name in the page (tests, scripts)
         fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         hide_legends(figs)
         if with_time is not None:
-            with_time(list(figs) + [res, fa, fw] + [p.object for p in sun if isinstance(p, pn.pane.Bokeh)])
+            with_time(list(figs) + [res, fa, fw] + gnss_figs
+                      + [p.object for p in sun if isinstance(p, pn.pane.Bokeh)])
         self.result_pane.objects = [
             head, *self._table(r), *extra,
             pn.pane.Markdown("### Measured vs model currents per panel"),
@@ -157,6 +163,7 @@ class ResultTab(pn.viewable.Viewer):
             grid(figs),
             pn.pane.Bokeh(res),
             *sun,
+            *gnss,
             pn.pane.Markdown("### Attitude history"),
             *([pn.pane.Markdown(frame, styles={"font-size": "12px"})] if frame else []),
             pn.pane.Bokeh(fa), pn.pane.Bokeh(fw),
@@ -164,9 +171,27 @@ class ResultTab(pn.viewable.Viewer):
         ]
 
     @staticmethod
-    def _sun_vector(r):
-        """Method S: the Sun direction the lit panels give per sample against the fit's."""
-        c = sun_vector_comparison(r)
+    def _gnss_views(r):
+        """The log of methods G and S+G: the antenna axis estimates against the fitted axis, the
+        angle between them (its residuals) and sky plots. Returns the panes and the two axis
+        figures (they get a time cursor)."""
+        sky, (fc, fn) = gnss_data_figures(getattr(r.problem, "gnss", r.problem), result=r)
+        fc.name, fn.name = "wb-antenna-axis", "wb-axis-residuals"
+        return [pn.pane.Markdown("### Antenna axis: per-epoch estimates vs the fitted motion"),
+                pn.pane.Bokeh(fc), pn.pane.Bokeh(fn),
+                pn.pane.Markdown("### Lines of sight around the fitted antenna axis (azimuth 0: body X; "
+                                 "rings: elevation above the antenna's horizon)"),
+                sky_grid(sky)], [fc, fn]
+
+    @staticmethod
+    def _sun_vector(r, problem):
+        """Methods S and S+G: the Sun direction the lit panels give per sample against the fit's
+        (``problem``: the method-S problem of the result)."""
+        if problem is r.problem:
+            c = sun_vector_comparison(r)
+        else:       # method S+G: its currents' part
+            series = problem.sun_series()
+            c = compare_sun_vectors(problem, series, problem.pmap.vector(r.values)) if series.n else None
         if c is None:
             return [pn.pane.Markdown("*No sample has three non-coplanar lit panels: the currents give no Sun "
                                      "direction of their own.*", styles={"font-size": "12px"})]
@@ -177,16 +202,11 @@ class ResultTab(pn.viewable.Viewer):
 
     def _show_gnss(self, r, with_time, head):
         """Method G: the axis estimates vs the fitted axis, sky plots."""
-        sky, (fc, fn) = gnss_data_figures(r.problem, result=r)
+        gnss, (fc, fn) = self._gnss_views(r)
         fa, fw = attitude_figures(r.t, r.q, r.omega_B)
         conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit)
         if with_time is not None:
             with_time([fc, fn, fa, fw])
         self.result_pane.objects = [
-            head, *self._table(r),
-            pn.pane.Markdown("### Antenna axis: per-epoch estimates vs the fitted motion"),
-            pn.pane.Bokeh(fc), pn.pane.Bokeh(fn),
-            pn.pane.Markdown("### Lines of sight around the fitted antenna axis (azimuth 0: body X; "
-                             "rings: elevation above the antenna's horizon)"),
-            sky_grid(sky),
+            head, *self._table(r), *gnss,
             pn.pane.Markdown("### Attitude history"), pn.pane.Bokeh(fa), pn.pane.Bokeh(fw), pn.pane.Bokeh(conv)]

@@ -68,6 +68,8 @@ class Run:
         The telemetry file the run fitted.
     telemetry_bytes : bytes or None
         Its content (saved with the session).
+    log_name, log_bytes : str or None, bytes or None
+        Method S+G: the tracked-satellite log it fitted beside the currents, and its content.
     loaded : bool
         Read back from a session file.
     case : workbench.io.case.Case or None
@@ -87,6 +89,8 @@ class Run:
     message: str = ""
     telemetry_name: str | None = None
     telemetry_bytes: bytes | None = None
+    log_name: str | None = None
+    log_bytes: bytes | None = None
     loaded: bool = False
     case: object = None
 
@@ -143,7 +147,7 @@ class RunHistory:
         return iter(self.runs)
 
     def add(self, result, started_utc, case_toml, error=None, case_name=None, method=None,
-            telemetry_name=None, telemetry_bytes=None, case=None):
+            telemetry_name=None, telemetry_bytes=None, case=None, log_name=None, log_bytes=None):
         """Keep a run that ended.
 
         Parameters
@@ -162,6 +166,8 @@ class RunHistory:
             The telemetry file the run fitted.
         case : workbench.io.case.Case, optional
             The case of ``case_toml``.
+        log_name, log_bytes : optional
+            Method S+G: the tracked-satellite log the run fitted.
 
         Returns
         -------
@@ -177,7 +183,8 @@ class RunHistory:
         run = Run(number=self.next_number, case_name=str(case_name or "?"), method=str(method or "?"),
                   started_utc=started_utc, status=run_status(result, error), J=J, wall_s=wall_s,
                   case_toml=case_toml, result=result, result_doc=doc, message=message,
-                  telemetry_name=telemetry_name, telemetry_bytes=telemetry_bytes, case=case)
+                  telemetry_name=telemetry_name, telemetry_bytes=telemetry_bytes, case=case,
+                  log_name=log_name, log_bytes=log_bytes)
         return self.append(run)
 
     def append(self, run):
@@ -311,9 +318,9 @@ class Residuals:
 def residual_series(result):
     """The residuals of a result per channel.
 
-    Method S: measured - model current at the raw samples, per panel; the
-    free tumbler: the same at the arc's samples; method G: the angle (deg)
-    between each epoch's axis estimate and the fitted axis.
+    Method S: measured - model current at the raw samples, per panel (method
+    S+G: its currents'); the free tumbler: the same at the arc's samples;
+    method G: the angle (deg) between each epoch's axis estimate and the fitted axis.
     """
     if method_of_result(result).name == "gnss":
         p = result.problem
@@ -322,6 +329,7 @@ def residual_series(result):
         return Residuals(["antenna axis"], [np.asarray(p.t_obs)[ok]], [ang[ok]], "deg",
                          "angle between the per-epoch axis estimate and the fitted axis")
     pr = getattr(result, "problem", None)
+    pr = getattr(pr, "solar", pr)       # method S+G: its currents' part
     if pr is not None:
         t, r = pr.samples.t, pr.y_raw - result.model_raw
     else:

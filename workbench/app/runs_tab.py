@@ -142,7 +142,8 @@ class RunsTab(pn.viewable.Viewer):
         started = s.started_utc or datetime.now(UTC)
         run = self.history.add(result, started, dump_case(case), error=s.error if result is None else None,
                                case_name=case.name, method=method_of(case).name,
-                               telemetry_name=s.telemetry_name, telemetry_bytes=s.telemetry_bytes, case=case)
+                               telemetry_name=s.telemetry_name, telemetry_bytes=s.telemetry_bytes, case=case,
+                               **s.run_log(case))
         self.refresh(a=self.history.runs[-2].number if len(self.history) > 1 else run.number, b=run.number)
         return run
 

@@ -46,6 +46,8 @@ class SessionDoc:
     telemetry: SavedTelemetry | None
     runs: list
     source: str
+    #: method S+G: the session's tracked-satellite log beside the currents
+    gnss_log: SavedTelemetry | None = None
 
 
 def _sha(data):
@@ -57,7 +59,7 @@ def _number(x):
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def write_session(case_toml, runs, telemetry=None, case_folder=None):
+def write_session(case_toml, runs, telemetry=None, case_folder=None, gnss_log=None):
     """The text of a session file.
 
     Parameters
@@ -71,6 +73,8 @@ def write_session(case_toml, runs, telemetry=None, case_folder=None):
     case_folder : str, optional
         The case's folder under the bundled data (its relative file names
         resolve there when loaded), e.g. ``"aist-like"``.
+    gnss_log : SavedTelemetry, optional
+        Method S+G: the session's tracked-satellite log (its second file).
 
     Returns
     -------
@@ -88,14 +92,16 @@ def write_session(case_toml, runs, telemetry=None, case_folder=None):
     doc = {"format": FORMAT, "version": VERSION, "workbench_version": __version__,
            "saved_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "case": {"toml": case_toml, "folder": case_folder}, "telemetry": None}
-    if telemetry is not None:
-        doc["telemetry"] = {"name": telemetry.name, "uploaded": bool(telemetry.uploaded),
-                            "sha256": keep(telemetry.name, telemetry.data)}
+    for key, saved in (("telemetry", telemetry), ("gnss_log", gnss_log)):
+        if saved is not None:
+            doc[key] = {"name": saved.name, "uploaded": bool(saved.uploaded), "sha256": keep(saved.name, saved.data)}
+        elif key == "gnss_log":
+            doc[key] = None
     doc["runs"] = [{"number": r.number, "case_name": r.case_name, "method": r.method,
                     "started_utc": r.started_utc.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
                     "status": r.status, "J": _number(r.J), "wall_s": _number(r.wall_s), "message": r.message,
                     "case_toml": r.case_toml, "telemetry_sha256": keep(r.telemetry_name, r.telemetry_bytes),
-                    "result": r.result_doc} for r in runs]
+                    "gnss_log_sha256": keep(r.log_name, r.log_bytes), "result": r.result_doc} for r in runs]
     doc["files"] = list(files.values())
     # compact: a run's attitude history is most of the file
     return json.dumps(doc, separators=(",", ":"), allow_nan=False) + "\n"
@@ -187,13 +193,18 @@ def read_session(data, source=FILENAME):
     case = rd.get(doc, "case", "", (dict,))
     case_toml = rd.get(case, "toml", "case", (str,))
     folder = rd.get(case, "folder", "case", (str,), nullable=True)
-    telemetry = None
-    t = rd.get(doc, "telemetry", "", (dict,), nullable=True)
-    if t is not None:
-        name = rd.get(t, "name", "telemetry", (str,))
-        uploaded = rd.get(t, "uploaded", "telemetry", (bool,))
-        _, content = file_of(rd.get(t, "sha256", "telemetry", (str,)), "telemetry.sha256")
-        telemetry = SavedTelemetry(name=name, data=content, uploaded=uploaded)
+    def saved(key):
+        t = rd.get(doc, key, "", (dict,), nullable=True)
+        if t is None:
+            return None
+        name = rd.get(t, "name", key, (str,))
+        uploaded = rd.get(t, "uploaded", key, (bool,))
+        _, content = file_of(rd.get(t, "sha256", key, (str,)), f"{key}.sha256")
+        return SavedTelemetry(name=name, data=content, uploaded=uploaded)
+
+    telemetry = saved("telemetry")
+    # method S+G's second file; files without the key (no S+G session) have none
+    gnss_log = saved("gnss_log") if "gnss_log" in doc else None
     runs, numbers = [], set()
     for i, r in enumerate(rd.get(doc, "runs", "", (list,))):
         where = f"runs[{i}]"
@@ -216,10 +227,14 @@ def read_session(data, source=FILENAME):
         wall = rd.get(r, "wall_s", where, (int, float), nullable=True)
         tname, tdata = file_of(rd.get(r, "telemetry_sha256", where, (str,), nullable=True),
                                f"{where}.telemetry_sha256")
+        lname, ldata = (file_of(rd.get(r, "gnss_log_sha256", where, (str,), nullable=True),
+                                f"{where}.gnss_log_sha256") if isinstance(r, dict) and "gnss_log_sha256" in r
+                        else (None, None))
         runs.append(Run(number=number, case_name=rd.get(r, "case_name", where, (str,)),
                         method=rd.get(r, "method", where, (str,)), started_utc=started_utc, status=status,
                         J=math.nan if J is None else float(J), wall_s=math.nan if wall is None else float(wall),
                         case_toml=rd.get(r, "case_toml", where, (str,)), result=None, result_doc=result,
                         message=rd.get(r, "message", where, (str,)), telemetry_name=tname,
-                        telemetry_bytes=tdata, loaded=True))
-    return SessionDoc(case_toml=case_toml, case_folder=folder, telemetry=telemetry, runs=runs, source=source)
+                        telemetry_bytes=tdata, log_name=lname, log_bytes=ldata, loaded=True))
+    return SessionDoc(case_toml=case_toml, case_folder=folder, telemetry=telemetry, runs=runs, source=source,
+                      gnss_log=gnss_log)

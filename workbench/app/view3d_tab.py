@@ -18,6 +18,7 @@ import panel as pn
 from bokeh.events import Tap
 from bokeh.models import Span
 
+from workbench.app.fit_session import currents_problem
 from workbench.viz.scene import (
     CAMERA_PRESETS,
     FRAME_CAPTIONS,
@@ -84,6 +85,7 @@ class View3DTab(pn.viewable.Viewer):
         self.spans = []           # the time cursors in the Result plots
         self.data = None          # the SceneData shown
         self._play = None         # the periodic callback while playing
+        self._live_of = None      # the problem the live scene was built for
         # the time slider steps through the model grid (index)
         self.w_time = pn.widgets.IntSlider(label="Time", start=0, end=1, value=0, disabled=True,
                                            sizing_mode="stretch_width", min_width=200)
@@ -172,6 +174,7 @@ class View3DTab(pn.viewable.Viewer):
             self.view.clear()
         self.times = None
         self.data = None
+        self._live_of = None
         self.w_time.param.update(value=0, end=1)
         self._enable(False)
         self.legend.object = ""
@@ -258,14 +261,18 @@ class View3DTab(pn.viewable.Viewer):
             f.on_event(Tap, lambda ev: self.guard(lambda: self.tap(ev.x)))
 
     def show_live(self, problem, best):
-        """The current best candidate's attitude (mid-fit, method S problems)."""
-        if self.view is None or problem is None or best is None:
+        """The current best candidate's attitude (mid-fit, problems of methods S and S+G;
+        S+G's scene also has the antenna and its lines of sight)."""
+        solar = currents_problem(problem)
+        if self.view is None or solar is None or best is None:
             return
         x = problem.pmap.vector(best)
         q, _ = problem.histories(x[None, :])
-        model = problem.grid_currents(x[None, :])[0]
-        if (self.view.data is None or len(self.view.data.t) != len(problem.arc.t)
+        model = solar.grid_currents(x[None, :])[0]
+        # a new run's first scene is built anew (another case's or method's scene may be shown)
+        if (self._live_of is not problem or self.view.data is None or len(self.view.data.t) != len(problem.arc.t)
                 or self.view.data.frame != "orbital"):      # after a free-tumbler result: its Sun frame
             self.set_data(scene_data_from_problem(problem, q[0], model))
+            self._live_of = problem
         else:
             self.view.set_attitude_history(problem.arc.t, q[0], model)

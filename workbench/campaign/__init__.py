@@ -11,10 +11,12 @@ The modules, from the core out:
   (:func:`perturb_axes`);
 * :mod:`~workbench.campaign.studies`: :class:`Study` and :class:`Variant`,
   the registry :data:`STUDIES` (a study per method) and the row columns;
-  :mod:`~workbench.campaign.solar_study` and
-  :mod:`~workbench.campaign.gnss_study` register the studies of methods S
-  and G (:func:`run_solar`, :func:`run_gnss`: simulate, reconstruct per
-  model variant, the errors, one table row per variant);
+  :mod:`~workbench.campaign.solar_study`,
+  :mod:`~workbench.campaign.gnss_study` and
+  :mod:`~workbench.campaign.joint_study` register the studies of methods S,
+  G and S+G (:func:`run_solar`, :func:`run_gnss`, :func:`run_joint`:
+  simulate, reconstruct per model variant, the errors, one table row per
+  variant; the S+G study fits each run's data by S alone, G alone and both);
 * :mod:`~workbench.campaign.store`: the Parquet file of rows and settings,
   the finished runs appended as part files (:class:`CampaignWriter`) and
   compacted into it at the end; :func:`read_results` reads both;
@@ -41,7 +43,8 @@ from workbench.campaign.gnss_study import (
     gnss_errors,
     run_gnss,
 )
-from workbench.campaign.report import comparison, format_comparison, summarise
+from workbench.campaign.joint_study import JOINT_VARIANTS, run_joint
+from workbench.campaign.report import bounds, comparison, format_bounds, format_comparison, summarise
 from workbench.campaign.solar_study import (
     EXACT_FLOOR_A,
     NOMINAL_NOISE_A,
@@ -67,9 +70,9 @@ from workbench.campaign.studies import (
 
 __all__ = [
     "ANGLE_ERRORS", "AXIS_ERROR_3SIGMA_DEG", "ERROR_COLUMNS", "EXACT_FLOOR_A", "GNSS_PUBLISHED", "GNSS_VARIANTS",
-    "META_KEY", "NOMINAL_NOISE_A", "PUBLISHED_ESTIMATE", "RATE_ERRORS", "SOLAR_VARIANTS", "STUDIES",
-    "CampaignProgress", "CampaignWriter", "Study", "Variant", "axis_noise_rms", "campaign_meta", "check_variants",
-    "comparison", "dask_client", "draw_initial_state", "format_comparison", "gnss_errors", "perturb_axes",
-    "read_results", "register_study", "row_head", "run_campaign", "run_gnss", "run_one", "run_solar", "solar_errors",
-    "study_case", "study_for", "summarise", "write_results",
+    "JOINT_VARIANTS", "META_KEY", "NOMINAL_NOISE_A", "PUBLISHED_ESTIMATE", "RATE_ERRORS", "SOLAR_VARIANTS", "STUDIES",
+    "CampaignProgress", "CampaignWriter", "Study", "Variant", "axis_noise_rms", "bounds", "campaign_meta",
+    "check_variants", "comparison", "dask_client", "draw_initial_state", "format_bounds", "format_comparison",
+    "gnss_errors", "perturb_axes", "read_results", "register_study", "row_head", "run_campaign", "run_gnss",
+    "run_joint", "run_one", "run_solar", "solar_errors", "study_case", "study_for", "summarise", "write_results",
 ]

@@ -233,6 +233,9 @@ def _plan(case, runs, out, variants, seed, noise_sigma):
     if noise_sigma and not study_for(case).current_noise:
         raise InputError(f"--noise (a current noise, A) does not apply to method {case.method!r}",
                          "--noise")
+    study = study_for(case)
+    if not noise_sigma and study.noise_default is not None:
+        noise_sigma = study.noise_default(case)
     meta = campaign_meta(case, seed, noise_sigma, variants)
     rows = []
     if out.exists() or parts_folder(out).exists():

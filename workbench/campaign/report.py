@@ -84,6 +84,53 @@ def comparison(df, method="solar"):
     return pd.DataFrame(rows)
 
 
+#: Multiple of the Cramer-Rao bound within which :func:`bounds` counts an attitude error.
+BOUND_MULTIPLE = 3.0
+
+
+def bounds(df):
+    """The Cramer-Rao bounds of a study whose rows carry them (the method-S+G study),
+    beside the errors reached: per variant, medians over its runs.
+
+    Returns
+    -------
+    pandas.DataFrame or None
+        ``variant, n, crb_att_median_deg, att_t0_median_deg, within_bound, crb_rate_median_deg_s,
+        floor_reached, twin, twin_reported`` (``within_bound``: the fraction of
+        runs whose attitude error at t0 is at most :data:`BOUND_MULTIPLE` times
+        their bound; ``twin``: nearer the antenna twin than the truth). None
+        when the rows have no bounds.
+    """
+    import pandas as pd
+    if "crb_att_deg" not in df:
+        return None
+    rows = []
+    for variant, d in df.groupby("variant", sort=False):
+        crb = d.crb_att_deg.to_numpy(dtype=float)
+        rows.append({"variant": variant, "n": int(len(d)),
+                     "crb_att_median_deg": float(np.median(crb)),
+                     "att_t0_median_deg": float(d.att_t0_deg.median()),
+                     "within_bound": float(np.mean(d.att_t0_deg.to_numpy(dtype=float) <= BOUND_MULTIPLE * crb)),
+                     "crb_rate_median_deg_s": float(d.crb_rate_deg_s.median()),
+                     "floor_reached": float(d.floor_reached.astype(bool).mean()),
+                     "twin": float(d.twin.astype(float).mean()) if "twin" in d else math.nan,
+                     "twin_reported": float(d.twin_reported.astype(bool).mean()) if "twin_reported" in d
+                     else math.nan})
+    return pd.DataFrame(rows)
+
+
+def format_bounds(table):
+    """The :func:`bounds` table as text (printed by ``workbench report``)."""
+    lines = [f"{'variant':<12} {'runs':>5} {'CRB att':>9} {'att err':>9} {'<= 3 CRB':>9} {'CRB rate':>9} "
+             f"{'floor':>6} {'twin':>6} {'twin rep':>8}",
+             f"{'':<12} {'':>5} {'deg':>9} {'deg':>9} {'':>9} {'deg/s':>9} {'':>6} {'':>6} {'':>8}"]
+    for r in table.itertuples():
+        lines.append(f"{r.variant:<12} {r.n:>5} {r.crb_att_median_deg:>9.3g} {r.att_t0_median_deg:>9.3g} "
+                     f"{r.within_bound:>9.0%} {r.crb_rate_median_deg_s:>9.3g} {r.floor_reached:>6.0%} "
+                     f"{r.twin:>6.0%} {r.twin_reported:>8.0%}")
+    return "medians over the runs (Cramer-Rao bounds at the truth)\n" + "\n".join(lines)
+
+
 def format_comparison(comp):
     """The comparison table as text (printed by ``workbench report``)."""
     lines = [f"{'variant':<26} {'runs':>5} {'attitude 3s':>12} {'published':>10} "

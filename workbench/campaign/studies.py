@@ -86,6 +86,8 @@ class Study:
     duration_s: float | None = None
     published: dict = field(default_factory=dict)
     current_noise: bool = True      # False: ``--noise`` (a current noise, A) does not apply
+    #: ``noise_default(case) -> A``: the current noise of a campaign without ``--noise`` (None: 0, noise-free)
+    noise_default: Callable | None = None
 
 
 STUDIES = {}

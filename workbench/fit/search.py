@@ -161,7 +161,7 @@ def _distinct(minima, q0, tol_deg=DISTINCT_DEG):
     return all(math.degrees(float(quaternion_distance(q0, m.q0))) > tol_deg for m in minima)
 
 
-def _merge(minima, found):
+def merge_minima(minima, found):
     """Add the minima ``found`` to ``minima``: a new one where distinct, else the better of the two."""
     for m in sorted(found, key=lambda m: m.J):
         if _distinct(minima, m.q0):
@@ -232,7 +232,7 @@ def start_minima(problem, x, t_start, ev0, on_generation, cancel, minimum, rotat
     if not found:
         found.append(minimum(problem, wrap_free(problem.pmap, x), source))
     minima: list = []
-    _merge(minima, found)
+    merge_minima(minima, found)
     report(scan_stage, minima[0].x, minima[0].J)
     message = "cancelled: the best solution so far is reported" if cancel.is_set() else ""
     return Search(minima=minima, history=[], generations=0, message=message, report=report)
@@ -279,7 +279,7 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
                               polish_each=de.polish or not published)
         if not found:       # cancelled before the first polish
             found.append(minimum(problem, wrap_free(pmap, run.x), f"de seed {de.seed + k}"))
-        _merge(minima, found)
+        merge_minima(minima, found)
         report(scan_stage, minima[0].x, minima[0].J)
         if minima[0].at_floor:
             break
@@ -338,7 +338,7 @@ def continue_search(problem, search, x, minimum, cancel, source):
     it reaches the noise floor and the best so far does not (with a
     whiteness test, the lowest J need not be the one at the floor)."""
     found = continued_minimum(problem, x, minimum, cancel, source)
-    _merge(search.minima, [found])
+    merge_minima(search.minima, [found])
     if found.at_floor and not search.minima[0].at_floor:
         search.minima[:] = [found] + [m for m in search.minima if m is not found]
     search.report("arc continuation", search.minima[0].x, search.minima[0].J)

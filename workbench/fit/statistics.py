@@ -224,6 +224,56 @@ def hac_covariance(jac, res, sample, n_free, n_data=None, lags=None):
     return cov, corr, L
 
 
+def two_data_covariance(jac_known, jac_hac, res_hac, sample, n_data=None, lags=None):
+    """Covariance of a least-squares fit of two independent data sets together: the
+    first whitened by its known noise, the second with correlated residuals.
+
+    The sandwich ``C = B^+ (J_1^T J_1 + f S_2) B^+`` with the bread
+    ``B = J_1^T J_1 + J_2^T J_2`` (the information of the weights the fit
+    used), the first set's part of the meat its own information (known,
+    independent noise: the inverse-Fisher term), the second's the Newey-West
+    long-run covariance ``S_2`` of its per-sample scores (as
+    :func:`hac_covariance`, Hayashi, Econometrics, 2000, ch. 6) with the
+    small-sample factor ``f = n_2 / (n_2 - n_free)``. The two sets are
+    independent, so the meat has no cross terms. Where the second set's
+    residuals are white with the variance of its weights, ``C`` tends to
+    ``B^-1``; where they are correlated (or their weights misstate their
+    noise), ``C`` says so and ``B^-1`` does not.
+
+    Parameters
+    ----------
+    jac_known : ndarray (m1, n_free)
+        Jacobian of the first set's whitened residuals.
+    jac_hac, res_hac : ndarray (m2, n_free), (m2,)
+        The second set's Jacobian and residuals (any consistent weighting).
+    sample : ndarray of int (m2,)
+        Index of the sample (epoch) on a regular grid each of the second
+        set's residuals belongs to (:func:`hac_covariance`).
+    n_data : int, optional
+        Independent components of the second set (default ``m2``).
+    lags : int, optional
+        Bandwidth; default :func:`newey_west_lags` of its distinct samples.
+
+    Returns
+    -------
+    cov, corr : ndarray (n_free, n_free)
+    lags : int
+    """
+    j1 = np.asarray(jac_known, dtype=float)
+    j2 = np.asarray(jac_hac, dtype=float)
+    n_free = j1.shape[1]
+    sample = np.asarray(sample, dtype=int)
+    sample = sample - sample.min()
+    g = sample_scores(j2, res_hac, sample)
+    L = newey_west_lags(len(np.unique(sample))) if lags is None else int(lags)
+    L = max(0, min(L, len(g) - 1))
+    m2 = len(res_hac) if n_data is None else int(n_data)
+    inv, blind = _pseudo_inverse(np.vstack([j1, j2]))
+    meat = j1.T @ j1 + m2 / max(m2 - n_free, 1) * long_run_covariance(g, L)
+    cov, corr = _finish(inv @ meat @ inv, blind)
+    return cov, corr, L
+
+
 def sandwich_covariance(hessian, g, lags=0):
     """Huber-White sandwich covariance of an M-estimate (a likelihood that may be misspecified).
 

@@ -16,17 +16,20 @@ with the per-panel current noise ``sigma_k`` (the case's, or the smoothing
 spline's estimate) and the axis estimator's expected error ``sigma_a`` with
 the variance factor ``c`` of its correlated errors on this geometry (the
 parametric bootstrap of :meth:`workbench.methods.gnss.GnssProblem.axis_error_law`).
-The free parameters are those of method S (method G's are among them).
+The free parameters are those of method S (method G's are among them);
+the covariance is a sandwich of the two (:meth:`JointProblem.estimate_covariance`).
 The search: the Sun-vector start of method S, turned about the Sun line and
 to the antenna twin of each turn, polished on both data; the DE search on
-the joint chi-square when that misses the noise floor of either part.
+the joint chi-square when that misses the noise floor of either part, each
+of its runs turned the same way, or, on an arc without a sunlit sample,
+about the antenna axis as method G's search turns its runs.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import stats
@@ -38,12 +41,20 @@ from workbench.core.sensors import antenna_axis_orbital
 from workbench.fit.ambiguity import Candidate, ambiguity_report
 from workbench.fit.attitude import initial_quaternion
 from workbench.fit.noise_floor import ACCEPT_P
-from workbench.fit.polish import polish
+from workbench.fit.polish import polish, steps
 from workbench.fit.results import FitResult, insert_after, jsonable
-from workbench.fit.search import Minimum, final_estimate, fit_setup, search_minima, start_minima
-from workbench.fit.statistics import covariance
+from workbench.fit.search import (
+    Minimum,
+    Search,
+    final_estimate,
+    fit_setup,
+    merge_minima,
+    search_minima,
+    start_minima,
+)
+from workbench.fit.statistics import central_jacobian, two_data_covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series
-from workbench.methods.gnss import axis_twin, build_gnss_problem, read_case_log
+from workbench.methods.gnss import axis_rotations, axis_twin, build_gnss_problem, gnss_minimum, read_case_log
 from workbench.methods.solar import (
     PARTNER_NFEV,
     SEARCH_PATHS,
@@ -86,9 +97,15 @@ class JointProblem:
     solar: object
     gnss: object
     sigma_s: np.ndarray
+    #: method G's parameter map of the log alone (the free parameters it can see)
+    gnss_pmap: object = None
     sigma_axis: float = math.nan
     axis_variance: float = 1.0
     fit_on: str = "raw"
+    #: how the sigmas were computed (:meth:`estimate_covariance`)
+    sigma_method: str = ""
+    #: (x as bytes, JointParts) of the last :func:`floor_parts`
+    last_parts: tuple | None = field(default=None, repr=False)
 
     @property
     def case(self):
@@ -102,10 +119,13 @@ class JointProblem:
     def arc(self):
         return self.solar.arc
 
+    #: candidates integrated by method G's search of the log alone (:func:`gnss_start`)
+    gnss_evaluations: int = 0
+
     @property
     def evaluations(self):
-        """Candidates integrated (each is integrated once for each data type)."""
-        return self.solar.evaluations
+        """Candidates integrated (each once for each data type; method G's own search counted too)."""
+        return self.solar.evaluations + self.gnss_evaluations
 
     @property
     def n_raw(self):
@@ -149,9 +169,28 @@ class JointProblem:
         return self.solar.histories(X)
 
     def estimate_covariance(self, x, jac, res):
-        """``(J^T J)^-1`` of the whitened residuals, unscaled: each data type is already over
-        its own noise (:func:`workbench.fit.statistics.covariance`, ``scaled=False``)."""
-        return covariance(jac, res, self.pmap.n_free, scaled=False)
+        """The covariance of the joint estimate: a sandwich of the two data types
+        (:func:`workbench.fit.statistics.two_data_covariance`).
+
+        The currents' part of it is the inverse-Fisher term of their known
+        noise; the axis residuals' the Newey-West long-run covariance over
+        the log epochs, as method G's own covariance
+        (:meth:`workbench.methods.gnss.GnssProblem.estimate_covariance`):
+        consecutive axis estimates share their satellites, so their errors
+        are correlated, which the weight ``c sigma_a^2 / 2`` of the chi-square
+        does not carry into the covariance. Sets :attr:`sigma_method`.
+        """
+        g = self.gnss
+        m_g = 3 * int(g.valid.sum())
+        dt = float(np.median(np.diff(g.t_obs))) if len(g.t_obs) > 1 else 1.0
+        epoch = np.rint((g.t_obs - g.t_obs[0]) / dt).astype(int)
+        m_s = len(res) - m_g
+        cov, corr, lags = two_data_covariance(jac[:m_s], jac[m_s:], res[m_s:], np.repeat(epoch[g.valid], 3),
+                                              n_data=2 * int(g.valid.sum()))
+        self.sigma_method = (f"sandwich: the currents' information (their known noise) and a Newey-West "
+                             f"long-run covariance of the axis residuals (Bartlett kernel, {lags} lags of "
+                             f"{dt:g} s over {int(g.valid.sum())} epochs)")
+        return cov, corr
 
 
 def _read_log(case, log_path):
@@ -188,13 +227,48 @@ def build_joint_problem(case, telemetry=None):
     log = telemetry.log if telemetry is not None else _read_log(case, case.gnss_log)
     gnss = build_gnss_problem(case.replace(method="gnss", gnss_objective="axis"), log)
     # one parameter vector: method S's (A does not move the antenna axis; the dynamics,
-    # the magnetic torque's p included, are integrated on the same grid from the same t = 0)
-    gnss.pmap = solar.pmap
+    # the magnetic torque's p included, are integrated on the same grid from the same t = 0);
+    # the log's own (without what it cannot see) for method G's search of :func:`gnss_start`
+    gnss_pmap, gnss.pmap = gnss.pmap, solar.pmap
     noise = np.asarray(solar.noise_sigma, dtype=float)
     if not np.all(np.isfinite(noise)):
         # channels the spline cannot resolve: its own estimate, an upper bound there
         noise = np.where(np.isfinite(noise), noise, np.asarray(solar.resampled.noise_sigma, dtype=float))
-    return JointProblem(solar=solar, gnss=gnss, sigma_s=noise)
+    return JointProblem(solar=solar, gnss=gnss, sigma_s=noise, gnss_pmap=gnss_pmap)
+
+
+def cramer_rao_bounds(problem, x):
+    """Cramer-Rao sigmas of every free parameter at ``x`` (the truth, in a study), for
+    the currents alone, the log alone and both.
+
+    ``(J^T J)^-1`` of the whitened residuals at ``x`` is the smallest
+    covariance an unbiased estimator can have (the Fisher information of
+    Gaussian data; Kay, *Fundamentals of Statistical Signal Processing:
+    Estimation Theory*, 1993, sec. 3.7). The two data sets are independent,
+    so their informations add and the joint bound is never larger than
+    either alone. A parameter with a component in the information's null
+    space is not determined at all: inf (any attitude angle of the currents
+    on an arc wholly in shadow). The axis part uses the problem's current
+    weights (:meth:`JointProblem.weigh_axes` at ``x`` first).
+
+    Returns
+    -------
+    dict
+        ``"solar"``, ``"gnss"``, ``"solar+gnss"`` -> {parameter: sigma} (SI).
+    """
+    x = np.asarray(x, dtype=float)
+
+    def bound(resid):
+        jac = central_jacobian(resid, x, steps(problem.pmap))
+        info = jac.T @ jac
+        w, v = np.linalg.eigh(info)
+        null = w <= 1e-12 * max(float(w.max()), 1e-300)
+        sig = np.sqrt(np.maximum(np.diag(np.linalg.pinv(info)), 0.0))
+        sig[np.linalg.norm(v[:, null], axis=1) > 1e-6] = np.inf
+        return dict(zip(problem.pmap.free, (float(s) for s in sig), strict=True))
+
+    return {"solar": bound(problem.solar_residuals), "gnss": bound(problem.gnss_residuals),
+            "solar+gnss": bound(problem.raw_residuals)}
 
 
 @dataclass(frozen=True)
@@ -213,12 +287,21 @@ class JointParts:
 
 def floor_parts(problem, x):
     """The noise-floor test of each data type at ``x``: method S's (with its
-    whiteness test) and method G's (the bootstrap axis error)."""
+    whiteness test) and method G's (the bootstrap axis error).
+
+    The last test is kept on the problem: the result asks again for the
+    estimate's, which costs a bootstrap and a Jacobian."""
+    key = np.asarray(x, dtype=float).tobytes()
+    last = problem.last_parts
+    if last is not None and last[0] == key:
+        return last[1]
     pr = problem.solar
     r = pr.raw_currents(x[None, :])[0] - pr.y_raw
     jac = pr.residual_jacobian(x)
     solar = pr.floor_test(r, model_sigma=pr.model_error_sigma(x, jac=jac), jac=jac)
-    return JointParts(solar=solar, gnss=problem.gnss.axis_floor_test(x))
+    parts = JointParts(solar=solar, gnss=problem.gnss.axis_floor_test(x))
+    problem.last_parts = (key, parts)
+    return parts
 
 
 def joint_minimum(problem, x, source):
@@ -271,6 +354,67 @@ def joint_ambiguities(problem, x, minima):
                                   "estimator's expected error")
 
 
+#: How many of method G's distinct minima (each with its antenna twin) :func:`gnss_start` polishes on both data.
+GNSS_STARTS = 3
+
+#: The joint search's paths beyond method S's (:data:`workbench.methods.solar.SEARCH_PATHS`).
+JOINT_PATHS = {
+    "gnss": "sun-vector, then method G's search",
+    "fallback": "sun-vector, then method G's search, then differential evolution",
+    "no-sun": "method G's search: fewer than three non-coplanar lit normals",
+    "no-sun fallback": "method G's search, then differential evolution: fewer than three non-coplanar lit normals",
+}
+
+
+def gnss_start(problem, fill, t_start, ev0, on_generation, cancel):
+    """Method G's two-step start feeding the joint search.
+
+    Method G's own search on the log alone (its free parameters, its turns
+    about the antenna axis, its noise-floor test: as
+    :func:`workbench.methods.gnss.reconstruct_gnss` runs it); then its
+    :data:`GNSS_STARTS` best distinct minima and the antenna twin of each,
+    completed by ``fill`` in the parameters the log cannot see (the albedo A),
+    polished on both data.
+
+    Returns
+    -------
+    workbench.fit.search.Search
+        The joint minima, best first; ``history`` and ``generations`` are
+        method G's search's.
+    """
+    g = replace(problem.gnss, pmap=problem.gnss_pmap)
+    g.evaluations = 0
+    base = problem.pmap.values(fill)
+
+    def progress(p):
+        # the joint parameters for a live view: the log's, completed by ``fill``
+        on_generation(replace(p, best={**base, **p.best}, evaluations=problem.evaluations - ev0 + g.evaluations))
+
+    search_g = search_minima(g, t_start, 0, progress if on_generation else None, cancel, gnss_minimum,
+                             lambda v: axis_rotations(g, v), "the antenna axis", "method G's axis-rotation scan")
+    problem.gnss_evaluations += g.evaluations
+    starts = []
+    for m in search_g.minima[:GNSS_STARTS]:
+        x = problem.pmap.vector({**base, **g.pmap.values(m.x)})
+        starts.append((x, f"method G's {m.source}"))
+        twin = axis_twin(problem.gnss, x)
+        if twin is not None:
+            starts.append((twin, f"method G's {m.source}, its antenna twin"))
+    found = []
+    for x, source in starts:
+        if cancel.is_set():
+            break
+        found.append(joint_minimum(problem, polish(problem, x, on="raw")[0], source + ", polished on both data"))
+    if not found:
+        found.append(joint_minimum(problem, problem.pmap.vector({**base, **g.pmap.values(search_g.minima[0].x)}),
+                                   "method G's search (cancelled)"))
+    minima: list = []
+    merge_minima(minima, found)
+    search_g.report("polish on both data", minima[0].x, minima[0].J)
+    return Search(minima=minima, history=search_g.history, generations=search_g.generations,
+                  message=search_g.message, report=search_g.report)
+
+
 @dataclass(kw_only=True)
 class JointResult(FitResult):
     """The outcome of :func:`reconstruct_joint` (method S+G).
@@ -299,6 +443,7 @@ class JointResult(FitResult):
     axis_model_O: np.ndarray
     parts: dict
     search_path: str = SEARCH_PATHS["de"]
+    sigma_method: str = ""
 
     def to_json(self):
         """The result JSON document of ``docs/formats.md`` with the method-S+G fields."""
@@ -312,6 +457,7 @@ class JointResult(FitResult):
             "noise_sigma_a": [float(s) for s in p.sigma_s] if p is not None else None,
             "axis_expected_error_deg": math.degrees(p.sigma_axis) if p is not None else None,
             "axis_variance_factor": p.axis_variance if p is not None else None,
+            "sigma_method": self.sigma_method,
         })
         return jsonable(doc)
 
@@ -327,36 +473,54 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
     problem = problem or build_joint_problem(case, telemetry)
     case, de, pmap, cancel, ev0 = fit_setup(problem, cancel)
 
-    def rotations(v):
-        return joint_rotations(problem, v)
-
-    axis = "the Sun line and the antenna axis"
-    est, path = None, SEARCH_PATHS["de"]
+    if np.any(problem.solar.samples.illum > 0.5):
+        def rotations(v):
+            return joint_rotations(problem, v)
+        axis = "the Sun line and the antenna axis"
+    else:
+        # no sunlit sample: the currents fix nothing of the attitude, and the blind
+        # direction left is method G's, the turn about the antenna axis
+        def rotations(v):
+            return axis_rotations(problem.gnss, v)
+        axis = "the antenna axis"
+    est, path, earlier = None, SEARCH_PATHS["de"], []
     series = problem.solar.sun_series()
-    if de.start == "sun-vector" and series.n >= MIN_ESTIMATES:
-        x0, _ = fit_sun_series(problem.solar, series, cancel)
-        problem.weigh_axes(x0)
-        search = start_minima(problem, x0, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
-                              f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan", until_floor=True)
-        est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
-        path = SEARCH_PATHS["sun-vector"]
-        if not (est.final.at_floor or cancel.is_set()):
-            est, path = None, SEARCH_PATHS["fallback"]
-    elif de.start == "sun-vector":
-        path = SEARCH_PATHS["no-sun"]
+    fill = 0.5 * (pmap.lower + pmap.upper)
+    if de.start == "sun-vector":
+        sun = series.n >= MIN_ESTIMATES
+        if sun:
+            fill, _ = fit_sun_series(problem.solar, series, cancel)
+            problem.weigh_axes(fill)
+            search = start_minima(problem, fill, t_start, ev0, on_generation, cancel, joint_minimum, rotations,
+                                  axis, f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan",
+                                  until_floor=True)
+            est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
+            path = SEARCH_PATHS["sun-vector"]
+        if not sun or not (est.final.at_floor or cancel.is_set()):
+            # the other method's two-step start: method G's search on the log alone
+            earlier = est.search.minima if est is not None else []
+            search = gnss_start(problem, fill, t_start, ev0, on_generation, cancel)
+            merge_minima(search.minima, earlier)
+            problem.weigh_axes(search.minima[0].x)
+            est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
+            path = JOINT_PATHS["gnss" if sun else "no-sun"]
+            earlier = search.minima
+            if not (est.final.at_floor or cancel.is_set()):
+                est, path = None, JOINT_PATHS["fallback" if sun else "no-sun fallback"]
     if est is None:
         if math.isnan(problem.sigma_axis):
-            problem.weigh_axes(0.5 * (pmap.lower + pmap.upper))
+            problem.weigh_axes(fill)
         search = search_minima(problem, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
                                "rotation scan")
+        # the starts' minima stay candidates: the best of all is the estimate
+        merge_minima(search.minima, earlier)
         est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
-    # the axis weight at the estimate itself, and the polish again with it
+    # the axis weight at the estimate itself, and the polish again with it: J, the
+    # sigmas and the floor test are then all of the weights the result reports
     if not cancel.is_set():
-        before = problem.sigma_axis
         problem.weigh_axes(est.x)
-        if abs(problem.sigma_axis / before - 1.0) > 0.05:
-            est = final_estimate(problem, est.search, cancel, joint_minimum, "polish on both data", on="raw",
-                                 label="")
+        est = final_estimate(problem, est.search, cancel, joint_minimum, "polish on both data", on="raw",
+                             label="")
     search, x, final = est.search, est.x, est.final
     parts = floor_parts(problem, x)
     ambiguities = None if cancel.is_set() else joint_ambiguities(problem, x, search.minima)
@@ -390,4 +554,4 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
                             "residual_whiteness_p": parts.solar.whiteness_p},
                "gnss_axes": {"chi2_reduced": parts.gnss.reduced, "dof": parts.gnss.dof,
                              "noise_floor_p": parts.gnss.p_value}},
-        search_path=path)
+        search_path=path, sigma_method=problem.sigma_method)

@@ -55,9 +55,6 @@ class Method:
         (normals and telemetry columns), ``imax``.
     unused_parameters : tuple of str
         Parameters of the case's table its model does not contain.
-    in_app : bool
-        Whether the web app's forms take this method's data (method S+G, two
-        files, is command-line and library only for now).
     """
 
     name: str
@@ -71,7 +68,6 @@ class Method:
     J_unit: str
     reads: tuple[str, ...] = ()
     unused_parameters: tuple[str, ...] = ()
-    in_app: bool = True
 
 
 def _reconstruct_tumbler(case, telemetry=None, on_generation=None, cancel=None, problem=None):
@@ -100,7 +96,7 @@ JOINT = Method(
     name="solar+gnss", letter="S+G", label="solar-panel currents and GNSS visibility together",
     data="panel currents and tracked GNSS satellites", build_problem=build_joint_problem,
     reconstruct=reconstruct_joint, result_type=JointResult, attitude_frame="orbital",
-    J_unit="chi-square", reads=SOLAR.reads, in_app=False)
+    J_unit="chi-square", reads=SOLAR.reads)
 
 TUMBLER = Method(
     name="tumbler", letter="T", label="free tumbler (Sun fixed in inertial space)",

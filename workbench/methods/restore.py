@@ -7,7 +7,7 @@ builds the problem again from the run's case and telemetry and evaluates the
 model once at the saved estimate; every number the fit reported (sigmas,
 correlation, J, chi-square, the verdict and its message) is kept as saved.
 
-Methods S and G are restored this way, and so is the free tumbler: its
+Methods S, G and S+G are restored this way, and so is the free tumbler: its
 result JSON keeps the whole joint vector of its polish (``joint_free``:
 the nonlinear parameters, the nuisance terms and the per-panel scales and
 offsets solved inside its search), at which its model is evaluated once on
@@ -26,6 +26,7 @@ from workbench.fit.attitude import initial_quaternion
 from workbench.fit.outliers import Outliers
 from workbench.fit.search import Minimum
 from workbench.methods.gnss import GnssResult, build_gnss_problem
+from workbench.methods.joint import JointResult, build_joint_problem
 from workbench.methods.registry import method_of
 from workbench.methods.solar import SolarResult
 from workbench.methods.solar import build_problem as build_solar_problem
@@ -283,6 +284,31 @@ def _restore_gnss(case, telemetry, d):
         sigma_method=d.text("sigma_method") if "sigma_method" in d.doc else "")
 
 
+def _parts(d):
+    """The saved floor test of each data type of a method-S+G fit, as saved (a table)."""
+    parts = d.get("parts")
+    if not isinstance(parts, dict) or any(not isinstance(parts.get(k), dict) for k in ("currents", "gnss_axes")):
+        d.fail("parts", "expected a table with the tests of the currents and of the GNSS axes")
+    return parts
+
+
+def _restore_joint(case, telemetry, d):
+    problem = build_joint_problem(case, telemetry)
+    # each data type's weight as the fit set it: the panels' noise, the axis estimator's error law
+    noise = [d.number("noise_sigma_a", v) for v in d.listing("noise_sigma_a")]
+    if len(noise) != len(case.panel_columns):
+        d.fail("noise_sigma_a", f"expected {len(case.panel_columns)} numbers (one per panel)")
+    problem.sigma_s = np.array(noise, dtype=float)
+    problem.sigma_axis = math.radians(d.number("axis_expected_error_deg"))
+    problem.axis_variance = d.number("axis_variance_factor")
+    x, common = _common(d, problem)
+    return JointResult(
+        **common, model_raw=problem.solar.raw_currents(x[None, :])[0],
+        model_grid=problem.solar.grid_currents(x[None, :])[0], axis_fit=problem.gnss.zeta(x[None, :])[0],
+        axis_model_O=antenna_axis_orbital(common["q"], problem.gnss.axis_B), parts=_parts(d),
+        search_path=_search_path(d), sigma_method=d.text("sigma_method") if "sigma_method" in d.doc else "")
+
+
 def _tumbler_value(d, name):
     """The saved value (SI) of one entry of the free tumbler's joint vector."""
     for prefix, key in (("imax_", "imax_a"), ("offset_", "offset_a")):
@@ -331,7 +357,8 @@ def _restore_tumbler(case, telemetry, d):
 
 
 #: Method name -> ``restore(case, telemetry, doc)``; a method not listed keeps its saved numbers only.
-RESTORERS = {"solar": _restore_solar, "gnss": _restore_gnss, "tumbler": _restore_tumbler}
+RESTORERS = {"solar": _restore_solar, "gnss": _restore_gnss, "solar+gnss": _restore_joint,
+             "tumbler": _restore_tumbler}
 
 
 def restorable(case):
@@ -355,7 +382,7 @@ def restore_result(case, telemetry, doc, source="result JSON", where="result"):
 
     Returns
     -------
-    SolarResult, GnssResult or TumblerResult
+    SolarResult, GnssResult, JointResult or TumblerResult
         With the saved sigmas, correlation, J, chi-square, verdict, message
         and history; the motion and the model from the saved estimate.
 

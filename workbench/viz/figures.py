@@ -996,8 +996,9 @@ def campaign_histogram_figures(df, bins=20, width=300, height=230, color=PANEL_C
     return figs
 
 
-def campaign_table_html(summary, comparison):
-    """HTML tables: M / sigma / 3 sigma per error, and ours vs published."""
+def campaign_table_html(summary, comparison, bounds=None):
+    """HTML tables: M / sigma / 3 sigma per error, ours vs published, and the
+    Cramer-Rao bounds (:func:`workbench.campaign.bounds`) when the study has them."""
     def num(x, p=4):
         return "-" if x is None or not np.isfinite(x) else f"{x:.{p}g}"
     rows = "".join(
@@ -1010,7 +1011,18 @@ def campaign_table_html(summary, comparison):
         f"<td>{num(r.published_rate_3sigma_deg_s)}</td><td>{num(r.att_t0_3sigma_deg)}</td></tr>"
         for r in comparison.itertuples())
     t = "<table style='border-collapse:collapse' border='1' cellpadding='4'>"
-    return (f"<h2>Against the published study</h2>{t}<tr><th>variant</th><th>runs</th>"
+    crb = ""
+    if bounds is not None:
+        crb = "".join(
+            f"<tr><td>{html.escape(r.variant)}</td><td>{r.n}</td><td>{num(r.crb_att_median_deg)}</td>"
+            f"<td>{num(r.att_t0_median_deg)}</td><td>{r.within_bound:.0%}</td><td>{num(r.crb_rate_median_deg_s)}</td>"
+            f"<td>{r.floor_reached:.0%}</td><td>{r.twin:.0%}</td><td>{r.twin_reported:.0%}</td></tr>"
+            for r in bounds.itertuples())
+        crb = (f"<h2>Cramer-Rao bounds at the truth (medians)</h2>{t}<tr><th>variant</th><th>runs</th>"
+               "<th>bound, attitude, deg<br>(largest Euler angle)</th><th>attitude error at t0, deg</th>"
+               "<th>within 3 bounds</th><th>bound, rate, deg/s</th><th>at the floor</th>"
+               f"<th>nearer the antenna twin</th><th>twin reported</th></tr>{crb}</table>")
+    return (crb + f"<h2>Against the published study</h2>{t}<tr><th>variant</th><th>runs</th>"
             "<th>attitude 3 sigma, deg<br>(largest Euler angle)</th><th>published</th>"
             "<th>rate 3 sigma, deg/s<br>(largest component)</th><th>published</th>"
             f"<th>quaternion distance at t0,<br>3 sigma, deg</th></tr>{comp}</table>"
@@ -1025,7 +1037,7 @@ def campaign_layout(df, summary, comparison, meta=None):
                       f"<p>method {html.escape(str(meta.get('method', '')))}, seed {meta.get('seed')}, "
                       f"{df['run'].nunique()} runs, simulated noise {meta.get('noise_sigma_a', 0)} A, "
                       f"|w| &le; {meta.get('max_rate_deg_s')} deg/s</p>"),
-             Div(text=campaign_table_html(summary, comparison))]
+             Div(text=campaign_table_html(summary, comparison, campaign.bounds(df)))]
     for i, (variant, d) in enumerate(df.groupby("variant", sort=False)):
         parts.append(Div(text=f"<h2>{html.escape(variant)} ({len(d)} runs)</h2>"))
         parts.append(gridplot(campaign_histogram_figures(d, color=PANEL_COLORS[i % 10]), ncols=4))
@@ -1057,7 +1069,9 @@ def campaign_report(path, out_dir=None):
     Returns
     -------
     dict
-        ``summary`` and ``comparison`` (DataFrames) and ``files`` (paths written).
+        ``summary`` and ``comparison`` (DataFrames), ``bounds`` (the Cramer-Rao
+        table of :func:`workbench.campaign.bounds`, or None; also written to
+        ``bounds.csv``) and ``files`` (paths written).
     """
     path = Path(path)
     df, meta = campaign.read_results(path)
@@ -1067,7 +1081,12 @@ def campaign_report(path, out_dir=None):
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = campaign.summarise(df)
     comp = campaign.comparison(df, meta.get("method", "solar"))
+    crb = campaign.bounds(df)
     files = []
+    if crb is not None:
+        p = out_dir / "bounds.csv"
+        crb.to_csv(p, index=False)
+        files.append(p)
     p = out_dir / "summary.csv"
     summary.to_csv(p, index=False)
     files.append(p)
@@ -1081,4 +1100,4 @@ def campaign_report(path, out_dir=None):
     p = out_dir / "report.html"
     write_campaign_report(df, summary, comp, meta, p)
     files.append(p)
-    return {"summary": summary, "comparison": comp, "files": files}
+    return {"summary": summary, "comparison": comp, "bounds": crb, "files": files}

@@ -26,12 +26,12 @@ spacecraft is ``/spacecraft``):
 ``{root}/earth``                the Earth, a smooth shaded sphere toward nadir
                                 whose apparent angular radius seen from the
                                 origin is ``asin(R_E / |r|)`` (scaled distance)
-``{root}/spacecraft/antenna``   method G: the GNSS antenna axis (body axes)
-``{root}/spacecraft/antenna_cone`` method G: its visibility cone (translucent)
-``{root}/gnss_los``             method G: lines of sight to the GNSS
+``{root}/spacecraft/antenna``   methods G and S+G: the GNSS antenna axis (body axes)
+``{root}/spacecraft/antenna_cone`` methods G and S+G: its visibility cone (translucent)
+``{root}/gnss_los``             methods G and S+G: lines of sight to the GNSS
                                 satellites at the log epoch nearest the
                                 cursor, green tracked, grey not tracked
-``{root}/gnss_los_hidden``      method G: those hidden behind the Earth (red)
+``{root}/gnss_los_hidden``      methods G and S+G: those hidden behind the Earth (red)
 ==============================  ===============================================
 
 The free tumbler (``frame = "inertial-sun"``, :attr:`SceneData.frame`) has
@@ -71,7 +71,7 @@ import numpy as np
 from workbench.core.constants import R_EARTH_MEAN
 from workbench.core.frames import attitude_matrix, quaternion_normalize
 from workbench.io.atomic import write_text_atomic
-from workbench.methods.registry import GNSS, TUMBLER, method_of, method_of_result
+from workbench.methods.registry import GNSS, JOINT, TUMBLER, method_of, method_of_result
 from workbench.methods.tumbler import SUN_I
 
 #: viridis (matplotlib's table, as in Bokeh's Viridis256) at entries 0, 16, ..., 240, 255
@@ -216,7 +216,7 @@ class SceneData:
     imax_a: np.ndarray
     model: np.ndarray
     measured: np.ndarray
-    #: method G (None otherwise): antenna axis (3,) in body axes, cone half-angle,
+    #: methods G and S+G (None otherwise): antenna axis (3,) in body axes, cone half-angle,
     #: log epochs (m,), lines of sight (m, s, 3) in O, tracked and usable (m, s)
     antenna_B: np.ndarray = None
     half_angle_deg: float = 90.0
@@ -235,7 +235,8 @@ class SceneData:
 
     @classmethod
     def from_result(cls, result):
-        """Take the arrays from a :class:`workbench.methods.solar.SolarResult` (or a free-tumbler result)."""
+        """Take the arrays from a :class:`workbench.methods.solar.SolarResult` (or a result of
+        method G, S+G or the free tumbler)."""
         if method_of_result(result) is TUMBLER:
             return scene_data_from_tumbler(result)
         arc = result.problem.arc
@@ -243,6 +244,8 @@ class SceneData:
         k = len(case.panels)
         if method_of(case) is GNSS:
             return scene_data_from_problem(result.problem, result.q, None)
+        if method_of(case) is JOINT:
+            return scene_data_from_problem(result.problem, result.q, result.model_grid)
         return cls(t=np.asarray(result.t, float), q=np.asarray(result.q, float),
                    sun_O=np.asarray(arc.sun_O, float),
                    r_norm=np.linalg.norm(np.asarray(arc.r_eci, float), axis=-1),
@@ -279,34 +282,37 @@ def scene_data_from_tumbler(result):
 def scene_data_from_problem(problem, q, model):
     """:class:`SceneData` of a prepared problem (before a Result exists, e.g. mid-fit).
 
+    Method G's panels have no currents (grey) and method S's no antenna; method
+    S+G draws both: the panels by the model currents and the antenna, its cone
+    and the lines of sight of its log.
+
     Parameters
     ----------
-    problem : workbench.methods.solar.Problem
+    problem : workbench.methods.solar.Problem, GnssProblem or JointProblem
     q : (n, 4) attitude on ``problem.arc.t``
-    model : (n, k) model currents on the same grid
+    model : (n, k) model currents on the same grid (None for method G)
     """
     arc, case = problem.arc, problem.case
     k = len(case.panels)
-    if method_of(case) is GNSS:
-        # no currents: the panels stay grey; the antenna, its cone and the lines of sight instead
-        blank = np.full((len(arc.t), k), np.nan)
-        return SceneData(t=np.asarray(arc.t, float), q=np.asarray(q, float),
-                         sun_O=np.asarray(arc.sun_O, float),
-                         r_norm=np.linalg.norm(np.asarray(arc.r_eci, float), axis=-1),
-                         illum=np.asarray(arc.illum, float), panels=np.asarray(case.panels, float),
-                         imax_a=np.broadcast_to(np.asarray(case.imax_a, float), (k,)).copy(),
-                         model=blank, measured=blank.copy(),
-                         antenna_B=np.asarray(case.antenna_axis, float),
-                         half_angle_deg=float(case.antenna_half_angle_deg),
-                         los_t=np.asarray(problem.t_obs, float), los_O=np.asarray(problem.g_O, float),
-                         los_tracked=np.asarray(problem.tracked, bool),
-                         los_usable=np.asarray(problem.usable, bool))
+    method = method_of(case)
+    gnss = problem if method is GNSS else problem.gnss if method is JOINT else None
+    if method is GNSS:
+        model = np.full((len(arc.t), k), np.nan)
+        measured = model.copy()
+    else:
+        measured = (problem.solar if method is JOINT else problem).y
+    antenna = {}
+    if gnss is not None:
+        antenna = dict(antenna_B=np.asarray(case.antenna_axis, float),
+                       half_angle_deg=float(case.antenna_half_angle_deg),
+                       los_t=np.asarray(gnss.t_obs, float), los_O=np.asarray(gnss.g_O, float),
+                       los_tracked=np.asarray(gnss.tracked, bool), los_usable=np.asarray(gnss.usable, bool))
     return SceneData(t=np.asarray(arc.t, float), q=np.asarray(q, float),
                      sun_O=np.asarray(arc.sun_O, float),
                      r_norm=np.linalg.norm(np.asarray(arc.r_eci, float), axis=-1),
                      illum=np.asarray(arc.illum, float), panels=np.asarray(case.panels, float),
                      imax_a=np.broadcast_to(np.asarray(case.imax_a, float), (k,)).copy(),
-                     model=np.asarray(model, float), measured=np.asarray(problem.y, float))
+                     model=np.asarray(model, float), measured=np.asarray(measured, float), **antenna)
 
 
 def cone_mesh(axis, half_angle_deg, length, n=48):
@@ -412,9 +418,9 @@ def legend_entries(data, source="model"):
     """What a scene of ``data`` draws, with the colours it draws them in.
 
     Only what this scene draws: the eclipse colour of the Sun arrow if the
-    arc has an eclipse, the antenna and the lines of sight for method G
-    (whose panels have no currents), the panels' colour scale (``source``
-    current, 0 to the largest ``imax``) otherwise; for the free tumbler's
+    arc has an eclipse, the panels' colour scale (``source`` current, 0 to
+    the largest ``imax``) when they have currents (not method G's), the
+    antenna and the lines of sight for methods G and S+G; for the free tumbler's
     Sun frame the Sun-frame axes, saying that the rotation about the Sun
     line is not observable, and no nadir or Earth.
 
