@@ -100,6 +100,26 @@ def plotted_points(pg):
         return -1; }""")
 
 
+def edit_cell(cell, value, timeout=120):
+    """Type ``value`` into a Tabulator cell's editor. A click while the server still sends the
+    table of an earlier change re-renders it and closes the editor: click again until the
+    editor is there (a state, waited for up to ``timeout`` s)."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    editor = cell.locator("input")
+    deadline = time.monotonic() + timeout
+    while True:
+        cell.click()
+        try:
+            editor.wait_for(state="visible", timeout=5000)
+            editor.fill(value)
+            editor.press("Enter")
+            return
+        except PlaywrightTimeout:
+            if time.monotonic() > deadline:
+                raise
+
+
 def wait_text(pg, pattern, timeout=120):
     pg.get_by_text(pattern).first.wait_for(timeout=timeout * 1000)
 
@@ -197,10 +217,7 @@ def test_bad_files_show_an_error_and_the_page_keeps_working(page, telemetry_csv)
     assert page.get_by_text(re.compile(r"^Problem:")).count() == 0
     # edit the parameter table: the upper bound of wx, in deg/s
     cell = page.locator(".tabulator-row").first.locator(".tabulator-cell[tabulator-field=upper]")
-    cell.click()
-    editor = cell.locator("input")
-    editor.fill("1.5")
-    editor.press("Enter")
+    edit_cell(cell, "1.5")
     fast_settings(page, **{"Max generations": 20})
     page.get_by_role("button", name="▶ Run fit").click()
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=120)

@@ -54,8 +54,10 @@ class CaseCard(pn.viewable.Viewer):
         # method S+G's second file; hidden for the methods that read one
         self.w_log = pn.widgets.FileInput(accept=".csv,.log,.txt", sizing_mode="stretch_width", visible=False)
         self.log_help = pn.pane.Markdown(LOG_HELP, margin=(0, 10), visible=False)
+        # one button per line: three labels side by side do not fit the sidebar
         self.w_method = pn.widgets.RadioButtonGroup(options=method_options(), color="primary", variant="outline",
-                                                    value="solar", sizing_mode="stretch_width")
+                                                    value="solar", orientation="vertical",
+                                                    sizing_mode="stretch_width")
         self.telemetry_info = pn.pane.Markdown("", sizing_mode="stretch_width", margin=(0, 10))
         self.w_toml_file = pn.widgets.FileInput(accept=".toml", sizing_mode="stretch_width")
         self.w_toml_text = pn.widgets.TextAreaInput(label="...or paste a case TOML", height=120,
