@@ -300,7 +300,11 @@ class Problem:
         no noise estimate take the successive-difference estimate of these
         residuals (:func:`residual_noise_sigma`).
         """
-        return self.floor_test(residuals, use=use).reduced
+        use = self.use if use is None else use
+        r = np.where(use, residuals, np.nan)
+        # the chi-square alone: the whiteness test is not needed for it
+        return channel_floor_test(r, self.effective_noise(residuals, use), self.pmap.n_free,
+                                  self.effective_noise_dof(r)).reduced
 
     def effective_noise_dof(self, residuals):
         """Degrees of freedom (k,) of :meth:`effective_noise`: the case's (``inf``),
@@ -1062,7 +1066,6 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
     search = est.search
     est, outliers = find_sample_outliers(problem, search, est, cancel)
     x, res, final = est.x, est.res, est.final
-    evaluations = problem.evaluations - ev0
     q, w = problem.histories(x[None, :])
     n_raw = len(res)
     J_raw = float(res @ res)
@@ -1095,7 +1098,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
         correlation=est.correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
         chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
-        evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=search.history,
+        # the sigma check's bootstrap refit counted too
+        evaluations=problem.evaluations - ev0, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
         message=message, problem=problem, ambiguities=ambiguities,
         floor_p=final.p, floor_dof=final.dof, floor_noise_dof=final.noise_dof, model_error_sigma=model_error,
