@@ -36,10 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from workbench.core.errors import InputError  # noqa: E402
-from workbench.core.frames import wrap_angle  # noqa: E402
-from workbench.fit.statistics import mahalanobis2  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
-from workbench.methods import reconstruct, recovery_errors, twin_recovery_errors  # noqa: E402
+from workbench.methods import covariance_distance, reconstruct, recovery_errors, twin_recovery_errors  # noqa: E402
 from workbench.methods.joint import build_joint_problem, cramer_rao_bounds  # noqa: E402
 from workbench.simulation import random_truth, simulate  # noqa: E402
 
@@ -97,13 +95,11 @@ def run(n_draws, seed, out=None, first=0, only=None):
                 continue
             wall = time.perf_counter() - t0
             err = recovery_errors(res, case.truth, sim.q[0])
-            e = [float(wrap_angle(res.values[n] - case.truth[n])) if n in ("psi", "phi") else
-                 res.values[n] - case.truth[n] for n in res.names]
             row.update({
                 f"{label}_att_deg": err["attitude_deg"], f"{label}_rate_deg_s": err["rate_deg_s"],
                 f"{label}_floor": res.floor_reached,
                 f"{label}_partners": len((res.ambiguities or {}).get("partners", [])),
-                f"{label}_d2": mahalanobis2(e, [res.sigma[n] for n in res.names], res.correlation),
+                f"{label}_d2": covariance_distance(res, case.truth),
                 f"{label}_n_free": len(res.names), f"{label}_wall_s": wall,
                 f"{label}_crb_att_deg": math.degrees(max(bounds[BOUND_OF[label]][n] for n in ("psi", "alpha", "phi"))),
                 f"{label}_crb_rate_deg_s": math.degrees(max(bounds[BOUND_OF[label]][n] for n in ("wx", "wy", "wz")))})

@@ -50,22 +50,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from workbench.core.frames import wrap_angle  # noqa: E402
-from workbench.fit.statistics import mahalanobis2 as normalised_error2  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
-from workbench.methods import reconstruct, recovery_errors  # noqa: E402
+from workbench.methods import covariance_distance, reconstruct, recovery_errors  # noqa: E402
 from workbench.simulation import random_truth, simulate  # noqa: E402
 
 FIXED_TOL = {"rate_deg_s": 0.005, "attitude_deg": 1.0, "lambda": 0.02, "mu": 0.02}
 #: The two-sided 3-sigma level of one normal parameter, 0.9973.
 LEVEL_3SIGMA = 1.0 - 2.0 * stats.norm.sf(3.0)
-
-
-def mahalanobis2(res, truth):
-    """:func:`workbench.fit.statistics.mahalanobis2` of the result's errors (angles wrapped)."""
-    e = [float(wrap_angle(res.values[n] - truth[n])) if n in ("psi", "phi") else res.values[n] - truth[n]
-         for n in res.names]
-    return normalised_error2(e, [res.sigma[n] for n in res.names], res.correlation)
 
 
 def verdicts(res, truth, q0_true):
@@ -108,7 +100,7 @@ def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True, start
         res = reconstruct(case, telemetry=tel)
         wall = time.perf_counter() - t0
         err, fixed, sigma_ok, zmax, rate3s = verdicts(res, truth, sim.q[0])
-        d2 = mahalanobis2(res, truth)
+        d2 = covariance_distance(res, truth)
         joint = bool(res.floor_reached and d2 <= stats.chi2.ppf(LEVEL_3SIGMA, len(res.names)))
         wn = math.degrees(math.sqrt(truth["wx"] ** 2 + truth["wy"] ** 2 + truth["wz"] ** 2))
         rows.append(dict(truth=i, w_norm_deg_s=wn, fixed=fixed, sigma=sigma_ok, joint=joint, mahalanobis2=d2,

@@ -11,10 +11,8 @@ import pytest
 from helpers import assert_same_numbers
 
 from workbench.core.errors import InputError
-from workbench.core.frames import wrap_angle
-from workbench.fit.statistics import mahalanobis2
 from workbench.io.case import load_case
-from workbench.methods import method_of, reconstruct
+from workbench.methods import covariance_distance, method_of, reconstruct
 from workbench.methods.joint import JointData, build_joint_problem
 from workbench.simulation import simulate
 
@@ -87,12 +85,6 @@ def test_simulated_data_are_fitted_without_the_files():
     assert pr.gnss.pmap is pr.solar.pmap and len(pr.gnss.t_obs) == 121
 
 
-def _errors_over_sigma(result, truth):
-    e = [float(wrap_angle(result.values[n] - truth[n])) if n in ("psi", "phi") else result.values[n] - truth[n]
-         for n in result.names]
-    return mahalanobis2(e, [result.sigma[n] for n in result.names], result.correlation)
-
-
 @pytest.mark.slow
 def test_each_method_alone_is_ambiguous_on_the_sample_and_the_joint_fit_is_not():
     # truth: the simulator's [truth] of data/joint-demo. Method S sees 17 lit samples
@@ -114,7 +106,7 @@ def test_each_method_alone_is_ambiguous_on_the_sample_and_the_joint_fit_is_not()
     # to the best count once), and none fits as well
     assert j.ambiguities["examined"] >= 1 and j.ambiguities["partners"] == []
     limit = chi2.ppf(1.0 - 2.0 * norm.sf(3.0), len(j.names))
-    assert _errors_over_sigma(j, case.truth) <= limit
+    assert covariance_distance(j, case.truth) <= limit
     # each part at its own noise floor
     assert j.parts["currents"]["noise_floor_p"] >= 1e-3 and j.parts["gnss_axes"]["noise_floor_p"] >= 1e-3
     doc = j.to_json()

@@ -17,17 +17,17 @@ from scipy.stats import chi2 as chi2_distribution
 
 from workbench.cli import format_result
 from workbench.core.errors import InputError
-from workbench.core.frames import attitude_matrix, wrap_angle
+from workbench.core.frames import attitude_matrix
 from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
 from workbench.fit.noise_floor import ACCEPT_P
 from workbench.fit.search import final_estimate, start_minima
-from workbench.fit.statistics import mahalanobis2
 from workbench.fit.sun_vector_start import fit_sun_series, rate_starts, sun_vector_series
 from workbench.io.case import Parameter, load_case
 from workbench.methods.solar import (
     HALF_ARC_RATIO,
     SEARCH_PATHS,
     build_problem,
+    covariance_distance,
     reconstruct_solar,
     solar_minimum,
     sun_line_rotations,
@@ -224,9 +224,7 @@ def test_a_narrow_valley_beside_the_truth_is_flagged_and_the_arc_continuation_re
     assert result.search_path == SEARCH_PATHS["continuation"] and result.floor_reached
     # the true valley is as narrow: its linearised sigmas are thousands of times smaller
     # than its error, which a new noise draw shows (the sigma check flags them)
-    e = [float(wrap_angle(result.values[n] - truth[n])) if n in ("psi", "phi") else result.values[n] - truth[n]
-         for n in result.names]
-    d2 = mahalanobis2(e, [result.sigma[n] for n in result.names], result.correlation)
+    d2 = covariance_distance(result, truth)
     assert d2 > chi2_distribution.ppf(1.0 - ACCEPT_P, len(result.names))
     assert result.sigma_check["half_arc_ratio"] > HALF_ARC_RATIO
     assert result.sigma_check["bootstrap_p"] < ACCEPT_P and not result.sigmas_described

@@ -24,9 +24,7 @@ import numpy as np
 from workbench.campaign.gnss_study import gnss_errors
 from workbench.campaign.solar_study import NOMINAL_NOISE_A, solar_errors
 from workbench.campaign.studies import Study, Variant, register_study, row_head
-from workbench.core.frames import wrap_angle
-from workbench.fit.statistics import mahalanobis2
-from workbench.methods import reconstruct
+from workbench.methods import covariance_distance, reconstruct
 from workbench.methods.gnss import axis_twin
 from workbench.methods.joint import build_joint_problem, cramer_rao_bounds
 from workbench.simulation import simulate_joint
@@ -61,17 +59,15 @@ def _data_of(variant, data):
 
 
 def _covariance_distance(res, truth, twin=False):
-    """``e^T C^-1 e`` of the fit's error under its own covariance (angles wrapped), against
-    the truth or (``twin``) its antenna twin (:func:`workbench.methods.gnss.axis_twin`)."""
+    """:func:`~workbench.methods.solar.covariance_distance` of the fit against the truth or
+    (``twin``) its antenna twin (:func:`workbench.methods.gnss.axis_twin`)."""
     if twin:
         pmap = res.problem.pmap
         x_twin = axis_twin(res.problem, pmap.vector(truth))
         if x_twin is None:
             return math.nan
         truth = dict(truth, **pmap.values(x_twin))
-    e = [float(wrap_angle(res.values[n] - truth[n])) if n in ("psi", "phi") else res.values[n] - truth[n]
-         for n in res.names]
-    return mahalanobis2(e, [res.sigma[n] for n in res.names], res.correlation)
+    return covariance_distance(res, truth)
 
 
 def case_noise(case):

@@ -30,6 +30,7 @@ from workbench.methods.solar import (
     Problem,
     Result,
     SolarResult,
+    covariance_distance,
     current_limits,
     reconstruct_solar,
     recovery_errors,
@@ -42,6 +43,6 @@ __all__ = [
     "REGISTERED", "GnssProblem", "GnssResult", "Method", "Problem", "Result", "SolarResult", "TumblerResult",
     "axis_twin", "build_gnss_problem", "build_problem", "current_limits", "method_of",
     "method_of_result", "model_parameters", "reconstruct", "reconstruct_gnss", "reconstruct_solar",
-    "reconstruct_tumbler", "recovery_errors", "settings_from_case", "sun_line_rotations",
+    "reconstruct_tumbler", "recovery_errors", "covariance_distance", "settings_from_case", "sun_line_rotations",
     "sun_vector_comparison", "twin_recovery_errors",
 ]

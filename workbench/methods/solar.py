@@ -1110,6 +1110,16 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         floor_chi2_p=final.chi2_p, whiteness_p=final.whiteness_p, sigma_check=check)
 
 
+def covariance_distance(result, truth):
+    """``e^T C^-1 e`` of a result's error ``e`` (estimate - truth, psi and phi wrapped)
+    under its own covariance (:func:`workbench.fit.statistics.mahalanobis2`):
+    chi-square with ``len(result.names)`` degrees of freedom for honest
+    Gaussian sigmas (simulation studies)."""
+    e = [float(wrap_angle(result.values[n] - truth[n])) if n in ("psi", "phi") else result.values[n] - truth[n]
+         for n in result.names]
+    return mahalanobis2(e, [result.sigma[n] for n in result.names], result.correlation)
+
+
 def recovery_errors(result, truth, q0_true):
     """Errors of a result against a known truth (simulation studies).
 
