@@ -35,6 +35,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from workbench.campaign.joint_study import twin_reported  # noqa: E402
 from workbench.core.errors import InputError  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.methods import covariance_distance, reconstruct, recovery_errors, twin_recovery_errors  # noqa: E402
@@ -107,7 +108,7 @@ def run(n_draws, seed, out=None, first=0, only=None):
                 # method G's exact twin: a fit of the log alone is right if it is either
                 tw = twin_recovery_errors(res, case.truth, sim.q[0], axis_B=case.antenna_axis)
                 row[f"{label}_att_twin_deg"], row[f"{label}_is_twin"] = tw["attitude_deg"], bool(tw["twin"])
-                row[f"{label}_twin_reported"] = any("antenna" in p["source"] for p in
+                row[f"{label}_twin_reported"] = any(twin_reported(p["source"]) for p in
                                                     (res.ambiguities or {}).get("partners", []))
         rows.append(row)
         print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)

@@ -196,9 +196,8 @@ def test_a_s_g_fit_stops_with_its_best_so_far():
     app.w_stop.clicks += 1
     assert s.wait(120)
     assert s.status == "cancelled" and s.result.cancelled, s.error
-    for n in s.result.names:
-        lo, hi = s.result.case.parameters[n].bounds
-        assert lo <= s.result.values[n] <= hi
+    # the stopped fit reports the best it had: the lowest joint chi-square of its history
+    assert s.result.J == pytest.approx(min(J for _, J in s.result.history), rel=1e-9)
 
 
 @pytest.mark.browser

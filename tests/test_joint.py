@@ -123,3 +123,26 @@ def test_the_command_line_fits_both_files_and_reports_both_views(tmp_path):
     assert set(doc["parts"]) == {"currents", "gnss_axes"}
     page = (tmp_path / "r.html").read_text()
     assert "GNSS axes: reduced chi-square" in page and "solar-panel currents and GNSS visibility" in page
+
+
+def test_in_shadow_the_joint_fit_is_method_gs_fit_polished_on_both_data():
+    # truth: method G's own fit of the same log. The sample's first 10 minutes lie wholly in
+    # the Earth's shadow: the currents fix no attitude, so the joint search starts from
+    # method G's search (same seeds, same free parameters) and the currents only confirm
+    # the eclipse. Every candidate is scored under one axis weight (finite J), the albedo
+    # the log cannot see stays inside its box, and the attitude is method G's, or its exact
+    # twin (which the log and the dark panels cannot tell apart), to 0.5 deg.
+    from workbench.core.frames import quaternion_about_axis, quaternion_distance, quaternion_multiply
+    from workbench.methods.joint import JOINT_PATHS
+
+    case = load_case(DEMO).replace(duration_s=600.0)
+    joint = reconstruct(case)
+    assert joint.search_path in (JOINT_PATHS["no-sun"], JOINT_PATHS["no-sun fallback"])
+    assert all(math.isfinite(m.J) for m in joint.minima)
+    lo, hi = case.parameters["A"].bounds
+    assert lo <= joint.values["A"] <= hi
+    g = reconstruct(alone(case, "gnss"))
+    twin = quaternion_multiply(g.q[0], quaternion_about_axis(case.antenna_axis, math.pi))
+    off = min(float(quaternion_distance(joint.q[0], q)) for q in (g.q[0], twin))
+    assert math.degrees(off) < 0.5
+    assert any("180 deg about the antenna axis" in p["source"] for p in joint.ambiguities["partners"])

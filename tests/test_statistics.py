@@ -26,6 +26,7 @@ from workbench.fit.statistics import (
     central_jacobian,
     covariance,
     hac_covariance,
+    information_sigmas,
     newey_west_lags,
     sample_scores,
     sandwich_covariance,
@@ -209,3 +210,24 @@ def test_two_data_sandwich_matches_the_spread_of_estimates_with_correlated_secon
     assert np.all(np.abs(np.mean(sand, axis=0) / spread - 1.0) < 0.10), (np.mean(sand, axis=0), spread)
     # the second data set carries parameters 1 and 2: there the inverse information is too small
     assert np.all(naive[1:] / spread[1:] < 0.85), (naive, spread)
+
+
+def test_information_sigmas_do_not_depend_on_the_parameters_units():
+    # truth: (J^T J)^-1 of a full-rank Jacobian (numpy's inverse), and its law under a change
+    # of unit: a parameter measured in units 1e6 times smaller has a column 1e-6 times
+    # smaller and a sigma 1e6 times larger, the others unchanged; a parameter with no
+    # effect, or one only determined together with another (equal columns), is not determined
+    rng = np.random.default_rng(5)
+    jac = rng.normal(size=(60, 4))
+    want = np.sqrt(np.diag(np.linalg.inv(jac.T @ jac)))
+    np.testing.assert_allclose(information_sigmas(jac), want, rtol=1e-9)
+    scaled = jac * np.array([1.0, 1e-6, 1.0, 1e5])
+    np.testing.assert_allclose(information_sigmas(scaled), want / np.array([1.0, 1e-6, 1.0, 1e5]), rtol=1e-6)
+    dead = jac.copy()
+    dead[:, 2] = 0.0
+    sig = information_sigmas(dead)
+    assert sig[2] == math.inf and np.all(np.isfinite(sig[[0, 1, 3]]))
+    twins = jac.copy()
+    twins[:, 3] = 1e-4 * twins[:, 1]
+    sig = information_sigmas(twins, widths=np.full(4, 10.0))
+    assert sig[1] == math.inf and sig[3] == math.inf and np.all(np.isfinite(sig[[0, 2]]))

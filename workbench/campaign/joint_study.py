@@ -53,6 +53,16 @@ JOINT_VARIANTS = {
 }
 
 
+#: What the ambiguity report of methods G and S+G calls the antenna twin (the exact 180 deg turn).
+TWIN_WORDS = "180 deg about the antenna axis"
+
+
+def twin_reported(source):
+    """Whether an ambiguity-report partner's ``source`` is the antenna twin (not, say, a turn of
+    30 deg about the antenna axis)."""
+    return TWIN_WORDS in source
+
+
 def _data_of(variant, data):
     """What the variant's fit reads: the currents, the log or both (:class:`JointData`)."""
     return {"solar": data.currents, "gnss": data.log}.get(variant, data)
@@ -102,8 +112,9 @@ def run_joint(case, state, variants, *, run, seed, noise_sigma=0.0):
     truth = {n: p.value for n, p in case.parameters.items() if p.fixed}
     truth.update(case.truth or {})
     truth.update({n: state[n] for n in ANGLES + RATES})
-    base = case.replace(truth=truth)
     noise_sigma = noise_sigma if noise_sigma > 0 else case_noise(case)
+    # the fits weigh the currents by the noise they were simulated with
+    base = case.replace(truth=truth, noise_sigma_a=np.full(len(case.panels), noise_sigma))
     sim = simulate_joint(base, seed=state["de_seed"], noise_sigma=noise_sigma)
     data = sim.telemetry(f"campaign run {run}")
     # the bounds at the truth, each data set over its own noise
@@ -134,10 +145,12 @@ def run_joint(case, state, variants, *, run, seed, noise_sigma=0.0):
                     "generations": int(res.generations), "evaluations": int(res.evaluations),
                     "wall_s": float(wall), "sim_wall_s": float(sim_wall), "noise_sigma_a": float(noise_sigma),
                     "lit_fraction": lit, "partners": len(partners),
-                    "twin_reported": any("antenna" in p["source"] for p in partners),
-                    "covariance_d2": _covariance_distance(res, truth, twin=row["twin"] == 1.0),
-                    "crb_att_deg": math.degrees(max(b[n] for n in ANGLES)),
-                    "crb_rate_deg_s": math.degrees(max(b[n] for n in RATES)),
+                    "twin_reported": any(twin_reported(p["source"]) for p in partners),
+                    # method G against the nearer of the truth and its twin, as its errors; the others the truth
+                    "covariance_d2": _covariance_distance(res, truth,
+                                                          twin=variant.name == "gnss" and row["twin"] == 1.0),
+                    "crb_att_deg": math.degrees(max((b[n] for n in ANGLES if n in b), default=math.nan)),
+                    "crb_rate_deg_s": math.degrees(max((b[n] for n in RATES if n in b), default=math.nan)),
                     "search_path": getattr(res, "search_path", "")})
         rows.append(row)
     return rows

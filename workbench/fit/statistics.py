@@ -174,6 +174,39 @@ def long_run_covariance(g, lags):
     return S
 
 
+def information_sigmas(jac, widths=None):
+    """Sigmas of the inverse information ``(J^T J)^-1`` of whitened residuals (their
+    Cramer-Rao bounds at the point of ``jac``), inf for a parameter the data do not determine.
+
+    The columns are scaled to unit norm first (Jacobi scaling), so that
+    which parameters are determined does not depend on their units; the
+    pseudo-inverse then cuts at 1e-12 of the largest singular value
+    (:func:`covariance`). A parameter whose column is zero, or (``widths``
+    given, e.g. its box) whose sigma exceeds that width, is not determined
+    by the data within its range: inf.
+
+    Parameters
+    ----------
+    jac : ndarray (m, n)
+        Jacobian of the whitened residuals.
+    widths : array_like (n,), optional
+
+    Returns
+    -------
+    ndarray (n,)
+    """
+    jac = np.asarray(jac, dtype=float)
+    norm = np.linalg.norm(jac, axis=0)
+    scale = np.where(norm > 0, norm, 1.0)
+    cov, _ = covariance(jac / scale, np.zeros(len(jac)), jac.shape[1], scaled=False)
+    with np.errstate(invalid="ignore"):
+        sig = np.sqrt(np.maximum(np.diag(cov), 0.0)) / scale
+    sig[norm == 0] = np.inf
+    if widths is not None:
+        sig[sig > np.asarray(widths, dtype=float)] = np.inf
+    return sig
+
+
 def hac_covariance(jac, res, sample, n_free, n_data=None, lags=None):
     """Sandwich covariance of a least-squares estimate with correlated residuals.
 

@@ -19,10 +19,12 @@ parametric bootstrap of :meth:`workbench.methods.gnss.GnssProblem.axis_error_law
 The free parameters are those of method S (method G's are among them);
 the covariance is a sandwich of the two (:meth:`JointProblem.estimate_covariance`).
 The search: the Sun-vector start of method S, turned about the Sun line and
-to the antenna twin of each turn, polished on both data; the DE search on
-the joint chi-square when that misses the noise floor of either part, each
-of its runs turned the same way, or, on an arc without a sunlit sample,
-about the antenna axis as method G's search turns its runs.
+to the antenna twin of each turn, polished on both data; when that misses
+the noise floor of either part (or the currents give no Sun direction),
+method G's own search on the log alone, its best minima and their twins
+polished on both data (:func:`gnss_start`); then the DE search on the joint
+chi-square, each of its runs turned the same way, or, on an arc without a
+sunlit sample, about the antenna axis as method G's search turns its runs.
 """
 
 from __future__ import annotations
@@ -49,10 +51,11 @@ from workbench.fit.search import (
     final_estimate,
     fit_setup,
     merge_minima,
+    progress_reporter,
     search_minima,
     start_minima,
 )
-from workbench.fit.statistics import central_jacobian, two_data_covariance
+from workbench.fit.statistics import central_jacobian, information_sigmas, two_data_covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series
 from workbench.methods.gnss import axis_rotations, axis_twin, build_gnss_problem, gnss_minimum, read_case_log
 from workbench.methods.solar import (
@@ -241,15 +244,19 @@ def cramer_rao_bounds(problem, x):
     """Cramer-Rao sigmas of every free parameter at ``x`` (the truth, in a study), for
     the currents alone, the log alone and both.
 
-    ``(J^T J)^-1`` of the whitened residuals at ``x`` is the smallest
-    covariance an unbiased estimator can have (the Fisher information of
-    Gaussian data; Kay, *Fundamentals of Statistical Signal Processing:
-    Estimation Theory*, 1993, sec. 3.7). The two data sets are independent,
-    so their informations add and the joint bound is never larger than
-    either alone. A parameter with a component in the information's null
-    space is not determined at all: inf (any attitude angle of the currents
-    on an arc wholly in shadow). The axis part uses the problem's current
-    weights (:meth:`JointProblem.weigh_axes` at ``x`` first).
+    ``(J^T J)^-1`` of the whitened residuals at ``x``
+    (:func:`workbench.fit.statistics.information_sigmas`): for Gaussian
+    data with the noise of the weights, the smallest covariance an unbiased
+    estimator can have (Kay, *Fundamentals of Statistical Signal Processing:
+    Estimation Theory*, 1993, sec. 3.7). The axis part uses the chi-square's
+    weight ``c sigma_a^2 / 2`` of the axis estimates, which are neither
+    Gaussian nor independent: there it is the inverse information of the
+    fit's own weights, a bound in that sense only. The two data sets are
+    independent, so their informations add and the joint bound is never
+    larger than either alone. A parameter not determined within its box (a
+    sigma wider than the box, or no effect at all) is inf: any attitude angle
+    of the currents on an arc wholly in shadow. The axis part uses the
+    problem's current weights (:meth:`JointProblem.weigh_axes` at ``x`` first).
 
     Returns
     -------
@@ -257,14 +264,10 @@ def cramer_rao_bounds(problem, x):
         ``"solar"``, ``"gnss"``, ``"solar+gnss"`` -> {parameter: sigma} (SI).
     """
     x = np.asarray(x, dtype=float)
+    widths = problem.pmap.upper - problem.pmap.lower
 
     def bound(resid):
-        jac = central_jacobian(resid, x, steps(problem.pmap))
-        info = jac.T @ jac
-        w, v = np.linalg.eigh(info)
-        null = w <= 1e-12 * max(float(w.max()), 1e-300)
-        sig = np.sqrt(np.maximum(np.diag(np.linalg.pinv(info)), 0.0))
-        sig[np.linalg.norm(v[:, null], axis=1) > 1e-6] = np.inf
+        sig = information_sigmas(central_jacobian(resid, x, steps(problem.pmap)), widths)
         return dict(zip(problem.pmap.free, (float(s) for s in sig), strict=True))
 
     return {"solar": bound(problem.solar_residuals), "gnss": bound(problem.gnss_residuals),
@@ -366,53 +369,81 @@ JOINT_PATHS = {
 }
 
 
-def gnss_start(problem, fill, t_start, ev0, on_generation, cancel):
+def rescore(problem, minima):
+    """The minima with their joint chi-square under the problem's current weights, best first
+    (:meth:`JointProblem.weigh_axes` changes J, not the floor tests)."""
+    if not minima:
+        return []
+    J = problem.objective(np.array([m.x for m in minima]))
+    return sorted((replace(m, J=float(v), J_raw=float(v)) for m, v in zip(minima, J, strict=True)),
+                  key=lambda m: m.J)
+
+
+def gnss_start(problem, x_start, t_start, ev0, on_generation, cancel):
     """Method G's two-step start feeding the joint search.
 
     Method G's own search on the log alone (its free parameters, its turns
     about the antenna axis, its noise-floor test: as
     :func:`workbench.methods.gnss.reconstruct_gnss` runs it); then its
     :data:`GNSS_STARTS` best distinct minima and the antenna twin of each,
-    completed by ``fill`` in the parameters the log cannot see (the albedo A),
-    polished on both data.
+    the parameters the log cannot see (the albedo A) taken from ``x_start``,
+    polished on both data with the axis weight of method G's best.
 
     Returns
     -------
     workbench.fit.search.Search
-        The joint minima, best first; ``history`` and ``generations`` are
-        method G's search's.
+        The joint minima, best first; ``history`` the joint chi-square of
+        method G's best at each of its DE generations (its own J is in
+        other units), ``generations`` its generations.
     """
     g = replace(problem.gnss, pmap=problem.gnss_pmap)
     g.evaluations = 0
-    base = problem.pmap.values(fill)
+    base = problem.pmap.values(x_start)
+
+    def joint_x(x_g):
+        # only the log's free parameters: the ones it fixed (A) are the start's
+        return problem.pmap.vector({**base, **dict(zip(g.pmap.free, x_g, strict=True))})
+
+    if math.isnan(problem.sigma_axis):
+        problem.weigh_axes(x_start)
+    history = []
 
     def progress(p):
-        # the joint parameters for a live view: the log's, completed by ``fill``
-        on_generation(replace(p, best={**base, **p.best}, evaluations=problem.evaluations - ev0 + g.evaluations))
+        # method G's progress in the joint problem's terms: its best completed, the joint chi-square
+        x = joint_x(g.pmap.vector(p.best))
+        J = float(problem.objective(x[None, :])[0])
+        if p.stage == "de":
+            history.append((p.generation, J))
+        if on_generation is not None:
+            on_generation(replace(p, best=problem.pmap.values(x), best_J=J,
+                                  evaluations=problem.evaluations - ev0 + g.evaluations))
 
-    search_g = search_minima(g, t_start, 0, progress if on_generation else None, cancel, gnss_minimum,
-                             lambda v: axis_rotations(g, v), "the antenna axis", "method G's axis-rotation scan")
+    search_g = search_minima(g, t_start, 0, progress, cancel, gnss_minimum, lambda v: axis_rotations(g, v),
+                             "the antenna axis", "method G's axis-rotation scan")
     problem.gnss_evaluations += g.evaluations
+    report = progress_reporter(problem, t_start, ev0, on_generation,
+                               {"restart": 0, "generations": search_g.generations})
     starts = []
     for m in search_g.minima[:GNSS_STARTS]:
-        x = problem.pmap.vector({**base, **g.pmap.values(m.x)})
+        x = joint_x(m.x)
         starts.append((x, f"method G's {m.source}"))
         twin = axis_twin(problem.gnss, x)
         if twin is not None:
             starts.append((twin, f"method G's {m.source}, its antenna twin"))
     found = []
+    if not cancel.is_set():
+        problem.weigh_axes(starts[0][0])
     for x, source in starts:
         if cancel.is_set():
             break
         found.append(joint_minimum(problem, polish(problem, x, on="raw")[0], source + ", polished on both data"))
     if not found:
-        found.append(joint_minimum(problem, problem.pmap.vector({**base, **g.pmap.values(search_g.minima[0].x)}),
-                                   "method G's search (cancelled)"))
+        found.append(joint_minimum(problem, starts[0][0], "method G's search (cancelled)"))
     minima: list = []
     merge_minima(minima, found)
-    search_g.report("polish on both data", minima[0].x, minima[0].J)
-    return Search(minima=minima, history=search_g.history, generations=search_g.generations,
-                  message=search_g.message, report=search_g.report)
+    report("polish on both data", minima[0].x, minima[0].J)
+    return Search(minima=minima, history=history, generations=search_g.generations,
+                  message=search_g.message, report=report)
 
 
 @dataclass(kw_only=True)
@@ -485,13 +516,13 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
         axis = "the antenna axis"
     est, path, earlier = None, SEARCH_PATHS["de"], []
     series = problem.solar.sun_series()
-    fill = 0.5 * (pmap.lower + pmap.upper)
+    x_start = 0.5 * (pmap.lower + pmap.upper)
     if de.start == "sun-vector":
         sun = series.n >= MIN_ESTIMATES
         if sun:
-            fill, _ = fit_sun_series(problem.solar, series, cancel)
-            problem.weigh_axes(fill)
-            search = start_minima(problem, fill, t_start, ev0, on_generation, cancel, joint_minimum, rotations,
+            x_start, _ = fit_sun_series(problem.solar, series, cancel)
+            problem.weigh_axes(x_start)
+            search = start_minima(problem, x_start, t_start, ev0, on_generation, cancel, joint_minimum, rotations,
                                   axis, f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan",
                                   until_floor=True)
             est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
@@ -499,9 +530,13 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
         if not sun or not (est.final.at_floor or cancel.is_set()):
             # the other method's two-step start: method G's search on the log alone
             earlier = est.search.minima if est is not None else []
-            search = gnss_start(problem, fill, t_start, ev0, on_generation, cancel)
-            merge_minima(search.minima, earlier)
-            problem.weigh_axes(search.minima[0].x)
+            search = gnss_start(problem, x_start, t_start, ev0, on_generation, cancel)
+            if not cancel.is_set():
+                problem.weigh_axes(search.minima[0].x)
+            # every candidate's J under the same weights
+            candidates = rescore(problem, search.minima + earlier)
+            search.minima[:] = []
+            merge_minima(search.minima, candidates)
             est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
             path = JOINT_PATHS["gnss" if sun else "no-sun"]
             earlier = search.minima
@@ -509,16 +544,17 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
                 est, path = None, JOINT_PATHS["fallback" if sun else "no-sun fallback"]
     if est is None:
         if math.isnan(problem.sigma_axis):
-            problem.weigh_axes(fill)
+            problem.weigh_axes(x_start)
         search = search_minima(problem, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
                                "rotation scan")
-        # the starts' minima stay candidates: the best of all is the estimate
-        merge_minima(search.minima, earlier)
+        # the starts' minima stay candidates (scored under the same weights): the best of all is the estimate
+        merge_minima(search.minima, rescore(problem, earlier))
         est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
     # the axis weight at the estimate itself, and the polish again with it: J, the
     # sigmas and the floor test are then all of the weights the result reports
     if not cancel.is_set():
         problem.weigh_axes(est.x)
+        est.search.minima[:] = rescore(problem, est.search.minima)
         est = final_estimate(problem, est.search, cancel, joint_minimum, "polish on both data", on="raw",
                              label="")
     search, x, final = est.search, est.x, est.final
