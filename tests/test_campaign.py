@@ -687,7 +687,11 @@ def test_joint_study_fits_each_draw_three_ways(joint_seeded, tmp_path):
     for v in ("solar", "gnss", "solar+gnss"):
         d = df[df.variant == v]
         assert b.loc[v, "crb_att_median_deg"] == pytest.approx(d.crb_att_deg.median(), rel=1e-12)
-        assert b.loc[v, "within_bound"] == pytest.approx(np.mean(d.att_t0_deg <= 3 * d.crb_att_deg))
+        finite = np.isfinite(d.crb_att_deg)
+        assert b.loc[v, "bound_finite"] == pytest.approx(np.mean(finite))
+        if finite.any():
+            assert b.loc[v, "within_bound"] == pytest.approx(
+                np.mean(d.att_t0_deg[finite] <= 3 * d.crb_att_deg[finite]))
     assert (tmp_path / "rep" / "bounds.csv").is_file()
     assert "Cramer-Rao" in (tmp_path / "rep" / "report.html").read_text()
     assert "solar+gnss" in campaign.format_bounds(rep["bounds"])

@@ -19,7 +19,7 @@ import numpy as np
 
 from workbench.campaign.draws import axis_noise_rms, perturb_axes
 from workbench.campaign.solar_study import solar_errors
-from workbench.campaign.studies import Study, Variant, register_study, row_head
+from workbench.campaign.studies import Study, Variant, fit_columns, register_study, row_head, run_truth
 from workbench.core.frames import quaternion_about_axis, quaternion_multiply
 from workbench.io.case import Parameter
 from workbench.io.gnss_log import GnssLog
@@ -118,9 +118,7 @@ def run_gnss(case, state, variants, *, run, seed, noise_sigma=0.0):
     """
 
     t0 = time.perf_counter()
-    truth = {n: p.value for n, p in case.parameters.items() if p.fixed}
-    truth.update(case.truth or {})
-    truth.update({n: state[n] for n in ("wx", "wy", "wz", "psi", "alpha", "phi")})
+    truth = run_truth(case, state)
     base = case.replace(truth=truth)
     # loss of lock and axis noise from the run's own generator: reproducible per (seed, run)
     sim = simulate_gnss(base, seed=state["de_seed"])
@@ -142,11 +140,8 @@ def run_gnss(case, state, variants, *, run, seed, noise_sigma=0.0):
         err = np.degrees(np.arccos(np.clip(np.sum(p.eta[p.valid] * sim.axis_O[p.valid], axis=1), -1, 1)))
         row = row_head(case, run, seed, variant.name, state)
         row.update(gnss_errors(res, sim, case.antenna_axis, case.center_of_pressure_m, case.torques))
-        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_p": float(res.floor_p),
-                    "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
-                    "generations": int(res.generations), "evaluations": int(res.evaluations),
-                    "wall_s": float(wall), "sim_wall_s": float(sim_wall),
-                    "noise_sigma_a": 0.0,
+        row.update(fit_columns(res, wall, sim_wall))
+        row.update({"noise_sigma_a": 0.0,
                     "axis_meas_rms_deg": float(np.sqrt(np.mean(err ** 2))),
                     "axis_meas_max_deg": float(err.max()),
                     "axis_valid_fraction": float(np.mean(p.valid)),

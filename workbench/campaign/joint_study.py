@@ -23,7 +23,7 @@ import numpy as np
 
 from workbench.campaign.gnss_study import gnss_errors
 from workbench.campaign.solar_study import NOMINAL_NOISE_A, solar_errors
-from workbench.campaign.studies import Study, Variant, register_study, row_head
+from workbench.campaign.studies import Study, Variant, fit_columns, register_study, row_head, run_truth
 from workbench.methods import covariance_distance, reconstruct
 from workbench.methods.gnss import axis_twin
 from workbench.methods.joint import build_joint_problem, cramer_rao_bounds
@@ -109,9 +109,7 @@ def run_joint(case, state, variants, *, run, seed, noise_sigma=0.0):
     list of dict, one per variant
     """
     t0 = time.perf_counter()
-    truth = {n: p.value for n, p in case.parameters.items() if p.fixed}
-    truth.update(case.truth or {})
-    truth.update({n: state[n] for n in ANGLES + RATES})
+    truth = run_truth(case, state)
     noise_sigma = noise_sigma if noise_sigma > 0 else case_noise(case)
     # the fits weigh the currents by the noise they were simulated with
     base = case.replace(truth=truth, noise_sigma_a=np.full(len(case.panels), noise_sigma))
@@ -140,10 +138,8 @@ def run_joint(case, state, variants, *, run, seed, noise_sigma=0.0):
             row.update(near if variant.name == "gnss" else dict(solar_errors(res, sim), twin=near["twin"]))
         partners = (res.ambiguities or {}).get("partners", [])
         b = bounds[variant.name]
-        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_p": float(res.floor_p),
-                    "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
-                    "generations": int(res.generations), "evaluations": int(res.evaluations),
-                    "wall_s": float(wall), "sim_wall_s": float(sim_wall), "noise_sigma_a": float(noise_sigma),
+        row.update(fit_columns(res, wall, sim_wall))
+        row.update({"noise_sigma_a": float(noise_sigma),
                     "lit_fraction": lit, "partners": len(partners),
                     "twin_reported": any(twin_reported(p["source"]) for p in partners),
                     # method G against the nearer of the truth and its twin, as its errors; the others the truth

@@ -95,10 +95,13 @@ def bounds(df):
     Returns
     -------
     pandas.DataFrame or None
-        ``variant, n, crb_att_median_deg, att_t0_median_deg, within_bound, crb_rate_median_deg_s,
-        floor_reached, twin, twin_reported`` (``within_bound``: the fraction of
-        runs whose attitude error at t0 is at most :data:`BOUND_MULTIPLE` times
-        their bound; ``twin``: nearer the antenna twin than the truth). None
+        ``variant, n, bound_finite, crb_att_median_deg, att_t0_median_deg, within_bound,
+        crb_rate_median_deg_s, floor_reached, twin, twin_reported`` (``bound_finite``:
+        the fraction of runs whose attitude is determined at all, a finite
+        bound; ``within_bound``: of those, the fraction whose attitude error
+        at t0 is at most :data:`BOUND_MULTIPLE` times their bound (the
+        quaternion distance against the largest angle's bound: a loose
+        comparison); ``twin``: nearer the antenna twin than the truth). None
         when the rows have no bounds.
     """
     import pandas as pd
@@ -107,10 +110,13 @@ def bounds(df):
     rows = []
     for variant, d in df.groupby("variant", sort=False):
         crb = d.crb_att_deg.to_numpy(dtype=float)
-        rows.append({"variant": variant, "n": int(len(d)),
+        finite = np.isfinite(crb)
+        err = d.att_t0_deg.to_numpy(dtype=float)
+        rows.append({"variant": variant, "n": int(len(d)), "bound_finite": float(np.mean(finite)),
                      "crb_att_median_deg": float(np.median(crb)),
                      "att_t0_median_deg": float(d.att_t0_deg.median()),
-                     "within_bound": float(np.mean(d.att_t0_deg.to_numpy(dtype=float) <= BOUND_MULTIPLE * crb)),
+                     "within_bound": float(np.mean(err[finite] <= BOUND_MULTIPLE * crb[finite]))
+                     if finite.any() else math.nan,
                      "crb_rate_median_deg_s": float(d.crb_rate_deg_s.median()),
                      "floor_reached": float(d.floor_reached.astype(bool).mean()),
                      "twin": float(d.twin.astype(float).mean()) if "twin" in d else math.nan,
@@ -121,13 +127,14 @@ def bounds(df):
 
 def format_bounds(table):
     """The :func:`bounds` table as text (printed by ``workbench report``)."""
-    lines = [f"{'variant':<12} {'runs':>5} {'CRB att':>9} {'att err':>9} {'<= 3 CRB':>9} {'CRB rate':>9} "
-             f"{'floor':>6} {'twin':>6} {'twin rep':>8}",
-             f"{'':<12} {'':>5} {'deg':>9} {'deg':>9} {'':>9} {'deg/s':>9} {'':>6} {'':>6} {'':>8}"]
+    within = f"<= {BOUND_MULTIPLE:g} CRB"
+    lines = [f"{'variant':<12} {'runs':>5} {'finite':>7} {'CRB att':>9} {'att err':>9} {within:>9} "
+             f"{'CRB rate':>9} {'floor':>6} {'twin':>6} {'twin rep':>8}",
+             f"{'':<12} {'':>5} {'':>7} {'deg':>9} {'deg':>9} {'':>9} {'deg/s':>9} {'':>6} {'':>6} {'':>8}"]
     for r in table.itertuples():
-        lines.append(f"{r.variant:<12} {r.n:>5} {r.crb_att_median_deg:>9.3g} {r.att_t0_median_deg:>9.3g} "
-                     f"{r.within_bound:>9.0%} {r.crb_rate_median_deg_s:>9.3g} {r.floor_reached:>6.0%} "
-                     f"{r.twin:>6.0%} {r.twin_reported:>8.0%}")
+        lines.append(f"{r.variant:<12} {r.n:>5} {r.bound_finite:>7.0%} {r.crb_att_median_deg:>9.3g} "
+                     f"{r.att_t0_median_deg:>9.3g} {r.within_bound:>9.0%} {r.crb_rate_median_deg_s:>9.3g} "
+                     f"{r.floor_reached:>6.0%} {r.twin:>6.0%} {r.twin_reported:>8.0%}")
     return "medians over the runs (Cramer-Rao bounds at the truth)\n" + "\n".join(lines)
 
 

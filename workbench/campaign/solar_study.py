@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from workbench.campaign.studies import Study, Variant, register_study, row_head
+from workbench.campaign.studies import Study, Variant, fit_columns, register_study, row_head
 from workbench.core.frames import euler_from_quaternion, quaternion_distance, wrap_angle
 from workbench.io.case import Parameter
 from workbench.io.telemetry_csv import Telemetry
@@ -214,11 +214,8 @@ def run_solar(case, state, variants, *, run, seed, noise_sigma=0.0):
         wall = time.perf_counter() - t1
         row = row_head(case, run, seed, variant.name, state)
         row.update(solar_errors(res, sim))
-        row.update({"J": float(res.J), "chi2": float(res.chi2), "floor_p": float(res.floor_p),
-                    "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
-                    "generations": int(res.generations), "evaluations": int(res.evaluations),
-                    "wall_s": float(wall), "sim_wall_s": float(sim_wall),
-                    "noise_sigma_a": float(noise_sigma), "floor_sigma_a": float(np.max(floor)),
+        row.update(fit_columns(res, wall, sim_wall))
+        row.update({"noise_sigma_a": float(noise_sigma), "floor_sigma_a": float(np.max(floor)),
                     "search_path": res.search_path})
         rows.append(row)
     return rows

@@ -122,6 +122,27 @@ def study_for(case):
                          "key [case].method") from None
 
 
+#: The drawn components of every run's state (:func:`workbench.campaign.draws.draw_initial_state`).
+STATE_NAMES = ("wx", "wy", "wz", "psi", "alpha", "phi")
+
+
+def run_truth(case, state):
+    """The parameters a run simulates with: the case's fixed values, then its ``[truth]``,
+    then the drawn state."""
+    truth = {n: p.value for n, p in case.parameters.items() if p.fixed}
+    truth.update(case.truth or {})
+    truth.update({n: state[n] for n in STATE_NAMES})
+    return truth
+
+
+def fit_columns(res, wall_s, sim_wall_s):
+    """The columns every row has of its fit: J, its noise-floor test, the work and the times."""
+    return {"J": float(res.J), "chi2": float(res.chi2), "floor_p": float(res.floor_p),
+            "floor_dof": int(res.floor_dof), "floor_reached": bool(res.floor_reached),
+            "generations": int(res.generations), "evaluations": int(res.evaluations),
+            "wall_s": float(wall_s), "sim_wall_s": float(sim_wall_s)}
+
+
 def row_head(case, run, seed, variant, state):
     """The columns every row starts with: the run, its variant and seeds, the drawn state (deg, deg/s), the worker."""
     w = np.array([state["wx"], state["wy"], state["wz"]])

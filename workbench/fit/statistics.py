@@ -174,6 +174,18 @@ def long_run_covariance(g, lags):
     return S
 
 
+def _long_run_scores(jac, res, sample, lags=None):
+    """The Newey-West long-run covariance of the per-sample scores and its bandwidth
+    (:func:`sample_scores`, :func:`long_run_covariance`; default :func:`newey_west_lags`
+    of the distinct samples)."""
+    sample = np.asarray(sample, dtype=int)
+    sample = sample - sample.min()
+    g = sample_scores(jac, res, sample)
+    L = newey_west_lags(len(np.unique(sample))) if lags is None else int(lags)
+    L = max(0, min(L, len(g) - 1))
+    return long_run_covariance(g, L), L
+
+
 def information_sigmas(jac, widths=None):
     """Sigmas of the inverse information ``(J^T J)^-1`` of whitened residuals (their
     Cramer-Rao bounds at the point of ``jac``), inf for a parameter the data do not determine.
@@ -245,14 +257,10 @@ def hac_covariance(jac, res, sample, n_free, n_data=None, lags=None):
     lags : int
         The bandwidth used.
     """
-    sample = np.asarray(sample, dtype=int)
-    sample = sample - sample.min()
-    g = sample_scores(jac, res, sample)
-    L = newey_west_lags(len(np.unique(sample))) if lags is None else int(lags)
-    L = max(0, min(L, len(g) - 1))
+    S, L = _long_run_scores(jac, res, sample, lags)
     m = len(res) if n_data is None else int(n_data)
     inv, blind = _pseudo_inverse(np.asarray(jac, dtype=float))
-    cov = m / max(m - n_free, 1) * (inv @ long_run_covariance(g, L) @ inv)
+    cov = m / max(m - n_free, 1) * (inv @ S @ inv)
     cov, corr = _finish(cov, blind)
     return cov, corr, L
 
@@ -295,14 +303,10 @@ def two_data_covariance(jac_known, jac_hac, res_hac, sample, n_data=None, lags=N
     j1 = np.asarray(jac_known, dtype=float)
     j2 = np.asarray(jac_hac, dtype=float)
     n_free = j1.shape[1]
-    sample = np.asarray(sample, dtype=int)
-    sample = sample - sample.min()
-    g = sample_scores(j2, res_hac, sample)
-    L = newey_west_lags(len(np.unique(sample))) if lags is None else int(lags)
-    L = max(0, min(L, len(g) - 1))
+    S, L = _long_run_scores(j2, res_hac, sample, lags)
     m2 = len(res_hac) if n_data is None else int(n_data)
     inv, blind = _pseudo_inverse(np.vstack([j1, j2]))
-    meat = j1.T @ j1 + m2 / max(m2 - n_free, 1) * long_run_covariance(g, L)
+    meat = j1.T @ j1 + m2 / max(m2 - n_free, 1) * S
     cov, corr = _finish(inv @ meat @ inv, blind)
     return cov, corr, L
 

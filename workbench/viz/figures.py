@@ -1014,13 +1014,15 @@ def campaign_table_html(summary, comparison, bounds=None):
     crb = ""
     if bounds is not None:
         crb = "".join(
-            f"<tr><td>{html.escape(r.variant)}</td><td>{r.n}</td><td>{num(r.crb_att_median_deg)}</td>"
+            f"<tr><td>{html.escape(r.variant)}</td><td>{r.n}</td><td>{r.bound_finite:.0%}</td>"
+            f"<td>{num(r.crb_att_median_deg)}</td>"
             f"<td>{num(r.att_t0_median_deg)}</td><td>{r.within_bound:.0%}</td><td>{num(r.crb_rate_median_deg_s)}</td>"
             f"<td>{r.floor_reached:.0%}</td><td>{r.twin:.0%}</td><td>{r.twin_reported:.0%}</td></tr>"
             for r in bounds.itertuples())
         crb = (f"<h2>Cramer-Rao bounds at the truth (medians)</h2>{t}<tr><th>variant</th><th>runs</th>"
+               "<th>attitude determined<br>(finite bound)</th>"
                "<th>bound, attitude, deg<br>(largest Euler angle)</th><th>attitude error at t0, deg</th>"
-               "<th>within 3 bounds</th><th>bound, rate, deg/s</th><th>at the floor</th>"
+               "<th>within 3 bounds<br>(of the determined)</th><th>bound, rate, deg/s</th><th>at the floor</th>"
                f"<th>nearer the antenna twin</th><th>twin reported</th></tr>{crb}</table>")
     return (crb + f"<h2>Against the published study</h2>{t}<tr><th>variant</th><th>runs</th>"
             "<th>attitude 3 sigma, deg<br>(largest Euler angle)</th><th>published</th>"
