@@ -196,10 +196,8 @@ def test_two_data_sandwich_matches_the_spread_of_estimates_with_correlated_secon
     pinv = np.linalg.pinv(jac)
     est, sand = [], []
     for _ in range(2000):
-        e = np.empty(m2)
-        e[0] = rng.normal()
-        for i in range(1, m2):      # unit-variance AR(1)
-            e[i] = rho * e[i - 1] + math.sqrt(1 - rho ** 2) * rng.normal()
+        # unit-variance AR(1), stationary after the 50 samples dropped (rho^50 = 7e-27)
+        e = lfilter([math.sqrt(1 - rho ** 2)], [1.0, -rho], rng.normal(size=m2 + 50))[50:]
         y = np.concatenate([rng.normal(size=m1), e])
         x = pinv @ y
         est.append(x)

@@ -40,10 +40,9 @@ from workbench.io.case import PARAMETER_ORDER, PARAMETERS, case_from_dict, case_
 from workbench.io.telemetry import max_input_bytes, read_birds_csv, read_gnss_log, read_telemetry_csv
 from workbench.methods import current_limits, method_of, settings_from_case
 from workbench.methods.export import result_aem
-from workbench.methods.joint import JointData, JointProblem
+from workbench.methods.joint import JointData, currents_part
 from workbench.methods.registry import GNSS, JOINT
 from workbench.methods.restore import restorable, restore_result
-from workbench.methods.solar import Problem as SolarProblem
 from workbench.methods.solar import compare_sun_vectors
 
 #: What a method's telemetry file is, for the message when a loaded file is not one.
@@ -77,14 +76,6 @@ def _with_normals(case, telemetry):
     return dataclasses.replace(telemetry, normals_B=np.asarray(case.panels, dtype=float))
 
 
-def currents_problem(problem):
-    """The method-S problem of a prepared problem: itself (method S), its ``solar`` part
-    (method S+G), None for the others (no currents to draw live)."""
-    if isinstance(problem, JointProblem):
-        return problem.solar
-    return problem if isinstance(problem, SolarProblem) else None
-
-
 def _is_log(tel):
     """Whether read telemetry is a tracked-satellite log (it has no currents)."""
     return not hasattr(tel, "currents")
@@ -112,6 +103,15 @@ def _size(tel):
     if _is_log(tel):
         return f"{len(tel.t_s)} epochs of tracked GNSS satellites"
     return f"{len(tel.t_s)} samples x {len(tel.columns)} panels"
+
+
+def _read_case_file(path):
+    """The bytes of a file a case names, within the readers' size limit (checked before reading)."""
+    size = Path(path).stat().st_size
+    if size > max_input_bytes():
+        raise InputError(f"the file is {size / 2**20:.0f} MB, more than the "
+                         f"{max_input_bytes() / 2**20:.0f} MB limit (WORKBENCH_MAX_INPUT_MB)", Path(path).name)
+    return Path(path).read_bytes()
 
 
 class Snapshot:
@@ -193,12 +193,7 @@ class FitSession(BackgroundJob):
         telemetry, name, uploaded, data = None, self.telemetry_name, self.telemetry_uploaded, None
         f = case.telemetry_file
         if f is not None and Path(f).is_file():
-            # the readers' size limit, before reading
-            if Path(f).stat().st_size > max_input_bytes():
-                raise InputError(f"the file is {Path(f).stat().st_size / 2**20:.0f} MB, more than the "
-                                 f"{max_input_bytes() / 2**20:.0f} MB limit (WORKBENCH_MAX_INPUT_MB)",
-                                 Path(f).name)
-            data, name, uploaded = Path(f).read_bytes(), Path(f).name, False
+            data, name, uploaded = _read_case_file(f), Path(f).name, False
         elif self.telemetry_bytes is not None:
             # keep the user's upload when the new case names no readable file
             data = self.telemetry_bytes
@@ -225,11 +220,7 @@ class FitSession(BackgroundJob):
         ``[gnss].log`` when that file exists, else the log the user uploaded (as for the telemetry)."""
         f = case.gnss_log if method_of(case) is JOINT else None
         if f is not None and Path(f).is_file():
-            if Path(f).stat().st_size > max_input_bytes():
-                raise InputError(f"the file is {Path(f).stat().st_size / 2**20:.0f} MB, more than the "
-                                 f"{max_input_bytes() / 2**20:.0f} MB limit (WORKBENCH_MAX_INPUT_MB)",
-                                 Path(f).name)
-            return Path(f).read_bytes(), Path(f).name, False
+            return _read_case_file(f), Path(f).name, False
         return self.log_bytes, self.log_name, self.log_uploaded
 
     def forget_result(self):
@@ -659,7 +650,7 @@ class FitSession(BackgroundJob):
         telemetry = _with_normals(case, telemetry)
         problem = methods.build_problem(case, telemetry)
         series = None
-        solar = currents_problem(problem)
+        solar = currents_part(problem)
         if solar is not None:
             try:
                 # the Sun directions the lit panels give, drawn live against the current best's
@@ -691,7 +682,7 @@ class FitSession(BackgroundJob):
     def _on_generation(self, p):
         model = sun = None
         now = time.monotonic()
-        problem = currents_problem(self.problem)
+        problem = currents_part(self.problem)
         # every report of a stage other than DE's generations (a few per run): each moves the best
         due = now - self._last_model_t >= MODEL_INTERVAL_S or p.stage != "de"
         if due and problem is not None and p.best:

@@ -5,8 +5,8 @@ import html
 import panel as pn
 from bokeh.models import ColumnDataSource
 
-from workbench.app.fit_session import currents_problem
 from workbench.app.panes import best_html
+from workbench.methods.joint import currents_part
 from workbench.viz.figures import (
     CONVERGENCE_TITLES,
     convergence_figure,
@@ -126,13 +126,13 @@ class LiveFitTab(pn.viewable.Viewer):
         self._reset_convergence()
         if snap.problem is not None:
             self.live_problem = snap.problem
-            if currents_problem(snap.problem) is not None and snap.problem.case.de.start == "sun-vector":
+            if currents_part(snap.problem) is not None and snap.problem.case.de.start == "sun-vector":
                 self.progress.object = ("**Sun-vector start** ... the Sun directions of the lit panels are "
                                         "fitted first; differential evolution only if that misses the noise floor.")
             else:
                 self.progress.object = "**Differential evolution starting** ... the first generation follows."
         # method S+G: its currents are drawn (its solar part)
-        pr = currents_problem(self.live_problem)
+        pr = currents_part(self.live_problem)
         if snap.model is not None and self._live_source is None and pr is not None:
             fig, self._live_source = live_fit_figure(pr.samples.t, pr.y_raw, pr.case.panel_columns,
                                                      pr.arc.t, snap.model, imax_a=pr.case.imax_a,

@@ -15,8 +15,8 @@ import panel as pn
 
 from workbench.app.panes import FIG_KEY, grid, hide_legends, sky_grid
 from workbench.methods import method_of_result, sun_vector_comparison
+from workbench.methods.joint import currents_part, log_part
 from workbench.methods.registry import JOINT, TUMBLER
-from workbench.methods.solar import compare_sun_vectors
 from workbench.viz.figures import (
     NOT_FITTED,
     SUN_FRAME_NOTE,
@@ -127,7 +127,7 @@ class ResultTab(pn.viewable.Viewer):
         """Methods S and S+G and the free tumbler: measured vs model per panel, residuals, attitude
         (method S+G: also its antenna axis against the log, as in its report)."""
         joint = method_of_result(r) is JOINT
-        pr = r.problem.solar if joint else getattr(r, "problem", None)
+        pr = currents_part(getattr(r, "problem", None))
         cols = r.case.panel_columns
         tumbler = method_of_result(r) is TUMBLER
         conv = convergence_figure(r.history, J_unit=method_of_result(r).J_unit, per_stage=tumbler)
@@ -175,7 +175,7 @@ class ResultTab(pn.viewable.Viewer):
         """The log of methods G and S+G: the antenna axis estimates against the fitted axis, the
         angle between them (its residuals) and sky plots. Returns the panes and the two axis
         figures (they get a time cursor)."""
-        sky, (fc, fn) = gnss_data_figures(getattr(r.problem, "gnss", r.problem), result=r)
+        sky, (fc, fn) = gnss_data_figures(log_part(r.problem), result=r)
         fc.name, fn.name = "wb-antenna-axis", "wb-axis-residuals"
         return [pn.pane.Markdown("### Antenna axis: per-epoch estimates vs the fitted motion"),
                 pn.pane.Bokeh(fc), pn.pane.Bokeh(fn),
@@ -187,11 +187,7 @@ class ResultTab(pn.viewable.Viewer):
     def _sun_vector(r, problem):
         """Methods S and S+G: the Sun direction the lit panels give per sample against the fit's
         (``problem``: the method-S problem of the result)."""
-        if problem is r.problem:
-            c = sun_vector_comparison(r)
-        else:       # method S+G: its currents' part
-            series = problem.sun_series()
-            c = compare_sun_vectors(problem, series, problem.pmap.vector(r.values)) if series.n else None
+        c = sun_vector_comparison(r, problem)
         if c is None:
             return [pn.pane.Markdown("*No sample has three non-coplanar lit panels: the currents give no Sun "
                                      "direction of their own.*", styles={"font-size": "12px"})]

@@ -19,6 +19,7 @@ from workbench.core.frames import wrap_angle
 from workbench.core.parameters import PERIODIC
 from workbench.io.case import PARAMETER_ORDER, PARAMETERS
 from workbench.methods import method_of_result
+from workbench.methods.joint import currents_part
 
 #: How many runs a session keeps (the oldest is dropped first).
 MAX_RUNS = 10
@@ -328,8 +329,7 @@ def residual_series(result):
         ok = np.asarray(p.valid, dtype=bool)
         return Residuals(["antenna axis"], [np.asarray(p.t_obs)[ok]], [ang[ok]], "deg",
                          "angle between the per-epoch axis estimate and the fitted axis")
-    pr = getattr(result, "problem", None)
-    pr = getattr(pr, "solar", pr)       # method S+G: its currents' part
+    pr = currents_part(getattr(result, "problem", None))
     if pr is not None:
         t, r = pr.samples.t, pr.y_raw - result.model_raw
     else:

@@ -18,7 +18,7 @@ import panel as pn
 from bokeh.events import Tap
 from bokeh.models import Span
 
-from workbench.app.fit_session import currents_problem
+from workbench.methods.joint import currents_part
 from workbench.viz.scene import (
     CAMERA_PRESETS,
     FRAME_CAPTIONS,
@@ -263,7 +263,7 @@ class View3DTab(pn.viewable.Viewer):
     def show_live(self, problem, best):
         """The current best candidate's attitude (mid-fit, problems of methods S and S+G;
         S+G's scene also has the antenna and its lines of sight)."""
-        solar = currents_problem(problem)
+        solar = currents_part(problem)
         if self.view is None or solar is None or best is None:
             return
         x = problem.pmap.vector(best)

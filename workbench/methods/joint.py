@@ -57,7 +57,14 @@ from workbench.fit.search import (
 )
 from workbench.fit.statistics import central_jacobian, information_sigmas, two_data_covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series
-from workbench.methods.gnss import axis_rotations, axis_twin, build_gnss_problem, gnss_minimum, read_case_log
+from workbench.methods.gnss import (
+    GnssProblem,
+    axis_rotations,
+    axis_twin,
+    build_gnss_problem,
+    gnss_minimum,
+    read_case_log,
+)
 from workbench.methods.solar import (
     PARTNER_NFEV,
     SEARCH_PATHS,
@@ -66,6 +73,7 @@ from workbench.methods.solar import (
     floor_words,
     sun_line_rotations,
 )
+from workbench.methods.solar import Problem as SolarProblem
 
 
 @dataclass
@@ -194,6 +202,22 @@ class JointProblem:
                              f"long-run covariance of the axis residuals (Bartlett kernel, {lags} lags of "
                              f"{dt:g} s over {int(g.valid.sum())} epochs)")
         return cov, corr
+
+
+def currents_part(problem):
+    """The method-S problem of a prepared problem: itself (method S), its currents' part
+    (method S+G), None for the others (no panel currents)."""
+    if isinstance(problem, JointProblem):
+        return problem.solar
+    return problem if isinstance(problem, SolarProblem) else None
+
+
+def log_part(problem):
+    """The method-G problem of a prepared problem: itself (method G), its log's part
+    (method S+G), None for the others (no tracked-satellite log)."""
+    if isinstance(problem, JointProblem):
+        return problem.gnss
+    return problem if isinstance(problem, GnssProblem) else None
 
 
 def _read_log(case, log_path):

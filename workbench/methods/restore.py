@@ -256,6 +256,11 @@ def _search_path(d):
     return v
 
 
+def _sigma_method(d):
+    """How the saved sigmas were computed ("" in results saved before the key)."""
+    return d.text("sigma_method") if "sigma_method" in d.doc else ""
+
+
 def _model_error(d, k):
     """The saved model-error sigmas of a fit without albedo (None: none, or an older result)."""
     v = d.doc.get("model_error_sigma_a")
@@ -280,8 +285,7 @@ def _restore_gnss(case, telemetry, d):
         axis_fit=problem.zeta(x[None, :])[0], axis_noise_rad=float(problem.sigma_axis),
         axis_variance_factor=float(problem.axis_variance_factor),
         misclassified=d.number("misclassified_fraction"),
-        # older results have none
-        sigma_method=d.text("sigma_method") if "sigma_method" in d.doc else "")
+        sigma_method=_sigma_method(d))
 
 
 def _parts(d):
@@ -306,7 +310,7 @@ def _restore_joint(case, telemetry, d):
         **common, model_raw=problem.solar.raw_currents(x[None, :])[0],
         model_grid=problem.solar.grid_currents(x[None, :])[0], axis_fit=problem.gnss.zeta(x[None, :])[0],
         axis_model_O=antenna_axis_orbital(common["q"], problem.gnss.axis_B), parts=_parts(d),
-        search_path=_search_path(d), sigma_method=d.text("sigma_method") if "sigma_method" in d.doc else "")
+        search_path=_search_path(d), sigma_method=_sigma_method(d))
 
 
 def _tumbler_value(d, name):

@@ -872,20 +872,23 @@ def compare_sun_vectors(problem, series, x):
         model_grid=rotate(attitude_matrix(q[0]), problem.arc.sun_O))
 
 
-def sun_vector_comparison(result):
+def sun_vector_comparison(result, problem=None):
     """The Sun directions the currents give, against those of the fitted motion (method S).
 
     Parameters
     ----------
     result : SolarResult
         With its ``problem``.
+    problem : Problem, optional
+        The method-S problem of the result when that is not ``result.problem``
+        (method S+G: its currents' part).
 
     Returns
     -------
     SunVectorComparison or None
         None when no sample has three non-coplanar lit normals.
     """
-    problem = result.problem
+    problem = result.problem if problem is None else problem
     series = problem.sun_series()
     if series.n == 0:
         return None

@@ -71,6 +71,7 @@ import numpy as np
 from workbench.core.constants import R_EARTH_MEAN
 from workbench.core.frames import attitude_matrix, quaternion_normalize
 from workbench.io.atomic import write_text_atomic
+from workbench.methods.joint import currents_part, log_part
 from workbench.methods.registry import GNSS, JOINT, TUMBLER, method_of, method_of_result
 from workbench.methods.tumbler import SUN_I
 
@@ -294,13 +295,13 @@ def scene_data_from_problem(problem, q, model):
     """
     arc, case = problem.arc, problem.case
     k = len(case.panels)
-    method = method_of(case)
-    gnss = problem if method is GNSS else problem.gnss if method is JOINT else None
-    if method is GNSS:
+    gnss = log_part(problem)
+    solar = currents_part(problem)
+    if solar is None:
         model = np.full((len(arc.t), k), np.nan)
         measured = model.copy()
     else:
-        measured = (problem.solar if method is JOINT else problem).y
+        measured = solar.y
     antenna = {}
     if gnss is not None:
         antenna = dict(antenna_B=np.asarray(case.antenna_axis, float),
