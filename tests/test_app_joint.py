@@ -204,7 +204,8 @@ def test_a_s_g_fit_stops_with_its_best_so_far():
 def test_the_joint_sample_in_the_browser_shows_both_uploads_and_both_kinds_of_data_plots(page):
     page.get_by_label("Bundled case", exact=True).select_option("joint-demo")
     page.get_by_text(re.compile(r"telemetry\.csv and gnss_log\.csv")).first.wait_for(timeout=120000)
-    assert page.locator("input[type=file][accept='.csv,.txt']").is_visible()
-    assert page.locator("input[type=file][accept='.csv,.log,.txt']").is_visible()
+    # the second upload appears with the method's widgets: wait for each state, not an instant
+    page.locator("input[type=file][accept='.csv,.txt']").wait_for(state="visible", timeout=60000)
+    page.locator("input[type=file][accept='.csv,.log,.txt']").wait_for(state="visible", timeout=60000)
     page.get_by_text("Raw samples and the smoothed series").first.wait_for(timeout=60000)
     page.get_by_text("Lines of sight around the estimated antenna axis").first.wait_for(timeout=60000)
