@@ -19,9 +19,10 @@ Sun-vector start). Two verdicts per truth:
 * ``joint``: the noise floor is reached and the error vector ``e`` of all
   the estimated parameters lies inside the reported covariance's 3-sigma
   region: ``e^T C^-1 e`` at most the 99.73 % point of chi-square with
-  ``n_free`` degrees of freedom (26.9 for 10). With honest sigmas 0.27 % of
-  fits miss it, where ``sigma``, a 3-sigma test of each of the 10 parameters
-  on its own, is missed by about 2.7 %.
+  ``n_free`` degrees of freedom (26.9 for 10); for sigmas from a bootstrap
+  of K refits (``bootstrap_draws``), Hotelling's T^2 point (41.3 for 50).
+  With honest sigmas 0.27 % of fits miss it, where ``sigma``, a 3-sigma test
+  of each of the 10 parameters on its own, is missed by about 2.7 %.
 
 Prints one line per truth and the totals (overall and for |w| <= 1 deg/s,
 the published Monte Carlo range); every miss should be flagged by the
@@ -44,20 +45,18 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from workbench.core.frames import wrap_angle  # noqa: E402
+from workbench.fit.statistics import LEVEL_3SIGMA, region_level  # noqa: E402
 from workbench.io.case import load_case  # noqa: E402
 from workbench.io.telemetry import Telemetry  # noqa: E402
 from workbench.methods import covariance_distance, reconstruct, recovery_errors  # noqa: E402
 from workbench.simulation import random_truth, simulate  # noqa: E402
 
 FIXED_TOL = {"rate_deg_s": 0.005, "attitude_deg": 1.0, "lambda": 0.02, "mu": 0.02}
-#: The two-sided 3-sigma level of one normal parameter, 0.9973.
-LEVEL_3SIGMA = 1.0 - 2.0 * stats.norm.sf(3.0)
 
 
 def verdicts(res, truth, q0_true):
@@ -101,12 +100,15 @@ def run(n_truths, seed, case_path, noise, out=None, first=0, verbose=True, start
         wall = time.perf_counter() - t0
         err, fixed, sigma_ok, zmax, rate3s = verdicts(res, truth, sim.q[0])
         d2 = covariance_distance(res, truth)
-        joint = bool(res.floor_reached and d2 <= stats.chi2.ppf(LEVEL_3SIGMA, len(res.names)))
+        # a bootstrap covariance of K refits has the wider region of Hotelling's T^2
+        draws = res.sigma_check.get("bootstrap_draws") or None
+        joint = bool(res.floor_reached and d2 <= region_level(LEVEL_3SIGMA, len(res.names), draws))
         wn = math.degrees(math.sqrt(truth["wx"] ** 2 + truth["wy"] ** 2 + truth["wz"] ** 2))
         rows.append(dict(truth=i, w_norm_deg_s=wn, fixed=fixed, sigma=sigma_ok, joint=joint, mahalanobis2=d2,
                          floor=res.floor_reached, sigmas_described=res.sigmas_described,
                          half_arc_ratio=res.sigma_check.get("half_arc_ratio"),
-                         bootstrap_d2=res.sigma_check.get("bootstrap_d2"), chi2=res.chi2, zmax=zmax,
+                         bootstrap_d2=res.sigma_check.get("bootstrap_d2"),
+                         bootstrap_draws=res.sigma_check.get("bootstrap_draws", 0), chi2=res.chi2, zmax=zmax,
                          rate_3sigma_deg_s=rate3s, generations=res.generations, wall_s=wall,
                          evaluations=res.evaluations, search_path=res.search_path,
                          **{k: v for k, v in err.items()}))

@@ -11,6 +11,7 @@ import pytest
 from helpers import assert_same_numbers
 
 from workbench.core.errors import InputError
+from workbench.fit.statistics import LEVEL_3SIGMA, region_level
 from workbench.io.case import load_case
 from workbench.methods import covariance_distance, method_of, reconstruct
 from workbench.methods.joint import JointData, build_joint_problem
@@ -91,8 +92,6 @@ def test_each_method_alone_is_ambiguous_on_the_sample_and_the_joint_fit_is_not()
     # with weak albedo and no magnetic torque: turns about the Sun line fit as well.
     # Method G's log cannot tell the motion from its exact twin. The joint fit has
     # neither, and its error lies inside its covariance's 3-sigma region
-    from scipy.stats import chi2, norm
-
     case = load_case(DEMO)
     s = reconstruct(alone(case, "solar"))
     assert s.floor_reached
@@ -105,8 +104,7 @@ def test_each_method_alone_is_ambiguous_on_the_sample_and_the_joint_fit_is_not()
     # the Sun-line turns and the antenna twin were compared (those a polish brings back
     # to the best count once), and none fits as well
     assert j.ambiguities["examined"] >= 1 and j.ambiguities["partners"] == []
-    limit = chi2.ppf(1.0 - 2.0 * norm.sf(3.0), len(j.names))
-    assert covariance_distance(j, case.truth) <= limit
+    assert covariance_distance(j, case.truth) <= region_level(LEVEL_3SIGMA, len(j.names))
     # each part at its own noise floor
     assert j.parts["currents"]["noise_floor_p"] >= 1e-3 and j.parts["gnss_axes"]["noise_floor_p"] >= 1e-3
     doc = j.to_json()

@@ -13,7 +13,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from scipy.stats import chi2 as chi2_distribution
 
 from workbench.cli import format_result
 from workbench.core.errors import InputError
@@ -21,9 +20,12 @@ from workbench.core.frames import attitude_matrix
 from workbench.core.sun_vector import lit_rank_ok, sun_line_family, tangent_whitening
 from workbench.fit.noise_floor import ACCEPT_P
 from workbench.fit.search import final_estimate, start_minima
+from workbench.fit.statistics import LEVEL_3SIGMA, region_level
 from workbench.fit.sun_vector_start import fit_sun_series, rate_starts, sun_vector_series
 from workbench.io.case import Parameter, load_case
+from workbench.methods import solar
 from workbench.methods.solar import (
+    BOOTSTRAP_DRAWS,
     HALF_ARC_RATIO,
     SEARCH_PATHS,
     build_problem,
@@ -202,7 +204,7 @@ def test_sample_case_reaches_the_floor_with_few_evaluations_from_the_sun_vector(
 
 
 @pytest.mark.slow
-def test_a_narrow_valley_beside_the_truth_is_flagged_and_the_arc_continuation_reaches_the_truth():
+def test_a_narrow_valley_is_flagged_and_the_arc_continuation_reaches_the_truth_within_bootstrap_sigmas():
     # truth: the simulator's motion of truth 39 of the seed-2026 recovery study (a
     # 1.55 deg/s tumbler, about 6,300 deg of rotation over the 68-minute arc). The
     # Sun-vector start, polished, ends in a narrow valley beside the truth's whose
@@ -223,12 +225,16 @@ def test_a_narrow_valley_beside_the_truth_is_flagged_and_the_arc_continuation_re
     result = reconstruct_solar(case, telemetry=sim.telemetry())
     assert result.search_path == SEARCH_PATHS["continuation"] and result.floor_reached
     # the true valley is as narrow: its linearised sigmas are thousands of times smaller
-    # than its error, which a new noise draw shows (the sigma check flags them)
-    d2 = covariance_distance(result, truth)
-    assert d2 > chi2_distribution.ppf(1.0 - ACCEPT_P, len(result.names))
-    assert result.sigma_check["half_arc_ratio"] > HALF_ARC_RATIO
-    assert result.sigma_check["bootstrap_p"] < ACCEPT_P and not result.sigmas_described
-    assert "the sigmas do NOT describe this fit" in result.message
+    # than its error (e^T C^-1 e = 2.6e9), which a new noise draw shows; the spread of
+    # BOOTSTRAP_DRAWS refits replaces them, and the simulator's truth lies inside its
+    # 3-sigma region (Hotelling's T^2 level for a covariance of that many draws;
+    # measured 8.5 against 41.3)
+    check = result.sigma_check
+    assert check["half_arc_ratio"] > HALF_ARC_RATIO and check["bootstrap_p"] < ACCEPT_P
+    assert "the linearised sigmas do NOT describe this fit" in result.message
+    assert check["bootstrap_draws"] == BOOTSTRAP_DRAWS and result.sigmas_described
+    n = len(result.names)
+    assert covariance_distance(result, truth) <= region_level(LEVEL_3SIGMA, n, BOOTSTRAP_DRAWS)
 
 
 def test_sigmas_of_a_regular_motion_pass_the_sigma_check():
@@ -243,11 +249,17 @@ def test_sigmas_of_a_regular_motion_pass_the_sigma_check():
     assert doc["sigma_check"]["sigmas_described"] is True
 
 
-def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc():
+def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc(monkeypatch):
     # a window that starts late leaves the arc's first half without a sample (the check
     # took no rows there and failed); it splits the samples' own span instead. Here that
-    # first half lies mostly in eclipse, so the ratio is large and the bootstrap runs
+    # first half lies mostly in eclipse, so the ratio is large and the bootstrap runs.
+    # The t0 attitude is carried back over 2100 s without data: the first draw rejects
+    # the linearised sigmas and the bootstrap replaces them (12 refits here, 1 s each,
+    # instead of BOOTSTRAP_DRAWS)
+    monkeypatch.setattr(solar, "BOOTSTRAP_DRAWS", 12)
     case = load_case(SAMPLE).replace(window_s=(2100.0, 4080.0))
     result = reconstruct_solar(case)
-    assert result.sigma_check["half_arc_ratio"] > 1.0
-    assert np.isfinite(result.sigma_check["bootstrap_p"])
+    check = result.sigma_check
+    assert check["half_arc_ratio"] > 1.0
+    assert np.isfinite(check["bootstrap_p"])
+    assert check["bootstrap_p"] < ACCEPT_P and check["bootstrap_draws"] == 12 and result.sigmas_described

@@ -7,6 +7,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import stats
+
+#: The two-sided 3-sigma level of one normal parameter, 0.9973: the level of
+#: the joint 3-sigma region of :func:`region_level`.
+LEVEL_3SIGMA = 1.0 - 2.0 * float(stats.norm.sf(3.0))
 
 #: The fixed reduced chi-square below which results saved before the
 #: noise-floor p-value (:mod:`workbench.fit.noise_floor`) were judged at the
@@ -368,3 +373,54 @@ def mahalanobis2(errors, sigma, correlation):
     z = e / s
     return float(z @ np.linalg.lstsq(np.asarray(correlation, dtype=float), z, rcond=1e-12)[0])
 
+
+
+def offset_covariance(offsets):
+    """Covariance and correlation of an estimator's error from bootstrap refits.
+
+    ``C = (1/K) sum_k d_k d_k^T`` over the K refits' offsets ``d_k`` from the
+    estimate they were drawn about: the mean square about the estimate, not
+    about the refits' mean, so that a bias of the estimator is counted as
+    error (B. Efron and R. J. Tibshirani, An Introduction to the Bootstrap,
+    Chapman and Hall, 1993, ch. 6 and 10).
+
+    Parameters
+    ----------
+    offsets : array_like (K, n)
+
+    Returns
+    -------
+    cov, corr : ndarray (n, n)
+    """
+    d = np.asarray(offsets, dtype=float)
+    return _finish(d.T @ d / len(d), np.zeros(d.shape[1], dtype=bool))
+
+
+def region_level(level, n, draws=None):
+    """The ``level`` point of ``e^T C^-1 e`` for an error ``e`` of ``n`` components.
+
+    With the covariance ``C`` known, chi-square with ``n`` degrees of
+    freedom. With ``C`` the :func:`offset_covariance` of ``draws`` = K
+    independent zero-mean Gaussian draws (K C is Wishart with K degrees of
+    freedom) and ``e`` independent of them, Hotelling's
+    ``T^2 = K n / (K - n + 1) F(n, K - n + 1)`` (K. V. Mardia, J. T. Kent and
+    J. M. Bibby, Multivariate Analysis, Academic Press, 1979, th. 3.5.2):
+    wider, since an estimated covariance is itself uncertain.
+
+    Parameters
+    ----------
+    level : float
+        For example :data:`LEVEL_3SIGMA`.
+    n : int
+    draws : int, optional
+        K, more than ``n``; None for a known covariance.
+
+    Returns
+    -------
+    float
+    """
+    if draws is None:
+        return float(stats.chi2.ppf(level, n))
+    if draws <= n:
+        raise ValueError(f"draws must exceed the {n} components, got {draws}")
+    return float(draws * n / (draws - n + 1) * stats.f.ppf(level, n, draws - n + 1))

@@ -237,8 +237,11 @@ def _sigma_check(d):
     if not isinstance(saved, dict):
         d.fail("sigma_check", f"expected a table, got {saved!r}")
     sd = _Doc(saved, d.source, f"{d.where}.sigma_check")
-    return {k: math.nan if saved.get(k) is None else sd.number(k)
-            for k in ("half_arc_ratio", "bootstrap_d2", "bootstrap_p")}
+    check = {k: math.nan if saved.get(k) is None else sd.number(k)
+             for k in ("half_arc_ratio", "bootstrap_d2", "bootstrap_p")}
+    # saved before the bootstrap covariance: the linearised sigmas were reported
+    check["bootstrap_draws"] = 0 if saved.get("bootstrap_draws") is None else sd.integer("bootstrap_draws")
+    return check
 
 
 def _optional_number(d, key):

@@ -47,7 +47,7 @@ from workbench.fit.search import (
     search_minima,
     start_minima,
 )
-from workbench.fit.statistics import central_jacobian, covariance, mahalanobis2
+from workbench.fit.statistics import central_jacobian, covariance, mahalanobis2, offset_covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series, sun_vector_series
 from workbench.io.case import Parameter
 from workbench.io.telemetry import read_telemetry_csv, smooth_and_resample
@@ -583,8 +583,10 @@ class SolarResult(FitResult):
     sigma_check : dict
         The check that the sigmas describe the error (:func:`sigma_check`):
         ``half_arc_ratio``, and ``bootstrap_d2`` with its ``bootstrap_p``
-        when the ratio asked for the bootstrap (NaN otherwise); empty in
-        results saved before the check.
+        when the ratio asked for the bootstrap (NaN otherwise);
+        ``bootstrap_draws``, the refits whose spread gives ``sigma`` and
+        ``correlation`` (0: the linearised covariance); empty in results
+        saved before the check.
     """
 
     J_smoothed: float
@@ -602,10 +604,12 @@ class SolarResult(FitResult):
 
     @property
     def sigmas_described(self):
-        """False when the bootstrap of :func:`sigma_check` found the sigmas far too small
-        for the error; True when it was not needed, and for results saved before it."""
+        """False when the bootstrap of :func:`sigma_check` found the linearised sigmas far
+        too small for the error and they are still reported (the bootstrap covariance not
+        computed: cancelled, or a result saved before it); True otherwise."""
         p = self.sigma_check.get("bootstrap_p", math.nan)
-        return not (math.isfinite(p) and p < ACCEPT_P)
+        rejected = math.isfinite(p) and p < ACCEPT_P
+        return not rejected or self.sigma_check.get("bootstrap_draws", 0) > 0
 
     def robust_document(self):
         """``shadow_edge`` and ``outlier_test`` of the result JSON (``docs/formats.md``)."""
@@ -809,6 +813,15 @@ def solar_ambiguities(problem, x, minima, residuals, model_error=None):
 #: thousands (7,600 on recovery truth 39).
 HALF_ARC_RATIO = 100.0
 
+#: Refits of the parametric bootstrap whose spread replaces linearised sigmas
+#: that the sigma check rejects. Measured on recovery truth 39: 0.2 s a refit;
+#: its error lies at e^T C^-1 e = 8.5 of 50 refits' covariance, against
+#: 2.6e9 of the linearised one. The 3-sigma region of a covariance estimated
+#: from K draws is wider than chi-square's (Hotelling's T^2,
+#: :func:`workbench.fit.statistics.region_level`): 41.3 for 10 parameters
+#: and 50 draws, against 26.9.
+BOOTSTRAP_DRAWS = 50
+
 #: The ``search_path`` of a result: which search gave the estimate.
 SEARCH_PATHS = {
     "de": "differential evolution",
@@ -928,25 +941,32 @@ def sigma_check(problem, est, model_raw, cancel):
        ``d^T C^-1 d`` is chi-square with ``n_free`` degrees of freedom
        (B. Efron and R. J. Tibshirani, An Introduction to the Bootstrap,
        Chapman and Hall, 1993, ch. 6); its p-value below
-       :data:`~workbench.fit.noise_floor.ACCEPT_P` flags the sigmas.
+       :data:`~workbench.fit.noise_floor.ACCEPT_P` rejects the linearised sigmas;
+    3. then :data:`BOOTSTRAP_DRAWS` draws in all (the first included), and
+       the covariance of their offsets
+       (:func:`workbench.fit.statistics.offset_covariance`) replaces the
+       linearised one.
 
     Returns
     -------
-    dict
-        ``half_arc_ratio``; ``bootstrap_d2`` and ``bootstrap_p`` (NaN
-        when not needed).
+    check : dict
+        ``half_arc_ratio``; ``bootstrap_d2`` and ``bootstrap_p`` of the
+        first draw (NaN when not needed); ``bootstrap_draws``, the refits
+        the reported covariance comes from (0: the linearised one).
+    cov : ndarray (n_free, n_free) or None
+        The bootstrap covariance, None when the linearised one stands.
     """
     pmap = problem.pmap
     use = problem.use
     res = (model_raw - np.nan_to_num(problem.y_raw))[use]
     t_used = np.broadcast_to(problem.samples.t[:, None], use.shape)[use]
-    out = {"half_arc_ratio": math.nan, "bootstrap_d2": math.nan, "bootstrap_p": math.nan}
+    out = {"half_arc_ratio": math.nan, "bootstrap_d2": math.nan, "bootstrap_p": math.nan, "bootstrap_draws": 0}
     if not len(t_used):
-        return out
+        return out, None
     # the first half of the samples' span (a window or a late first sample moves it)
     first = t_used <= 0.5 * (float(t_used.min()) + float(t_used.max()))
     if min(int(first.sum()), int((~first).sum())) <= pmap.n_free:
-        return out
+        return out, None
     sig_half = np.sqrt(np.maximum(np.diag(covariance(est.jac[first], res[first], pmap.n_free)[0]), 0.0))
     sig = np.sqrt(np.maximum(np.diag(est.cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -954,20 +974,33 @@ def sigma_check(problem, est, model_raw, cancel):
     ratio = float(np.nanmax(ratios)) if np.any(~np.isnan(ratios)) else math.nan
     out["half_arc_ratio"] = ratio
     if not ratio > HALF_ARC_RATIO:
-        return out
+        return out, None
     saved, outliers = problem.y_raw, problem.outliers
     rng = np.random.default_rng(problem.case.de.seed)
     noise = problem.effective_noise(model_raw - saved)
-    try:
-        problem.y_raw = np.where(np.isfinite(saved), model_raw + rng.normal(0.0, 1.0, saved.shape) * noise, np.nan)
-        refit = continued_minimum(problem, est.x, solar_minimum, cancel, "bootstrap")
-    finally:
-        problem.y_raw, problem.outliers = saved, outliers
+
+    def offset():
+        try:
+            problem.y_raw = np.where(np.isfinite(saved), model_raw + rng.normal(0.0, 1.0, saved.shape) * noise,
+                                     np.nan)
+            refit = continued_minimum(problem, est.x, solar_minimum, cancel, "bootstrap")
+        finally:
+            problem.y_raw, problem.outliers = saved, outliers
+        return wrap_difference(pmap, refit.x - est.x)
+
+    offsets = [offset()]
     if cancel.is_set():
-        return out
-    d2 = mahalanobis2(wrap_difference(pmap, refit.x - est.x), sig, est.correlation)
+        return out, None
+    d2 = mahalanobis2(offsets[0], sig, est.correlation)
     out.update(bootstrap_d2=d2, bootstrap_p=float(chi2_distribution.sf(d2, pmap.n_free)))
-    return out
+    if out["bootstrap_p"] >= ACCEPT_P:
+        return out, None
+    while len(offsets) < BOOTSTRAP_DRAWS and not cancel.is_set():
+        offsets.append(offset())
+    if cancel.is_set():
+        return out, None
+    out["bootstrap_draws"] = len(offsets)
+    return out, offset_covariance(np.array(offsets))[0]
 
 
 def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
@@ -1086,20 +1119,27 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         f"fit reached the noise floor ({test}{simplified})" if floor else
         f"fit did NOT reach the noise floor ({test} < {ACCEPT_P:g}{simplified}); "
         "the solution may be a local minimum")
-    check = {} if cancel.is_set() else sigma_check(problem, est, model_raw, cancel)
+    check, boot_cov = ({}, None) if cancel.is_set() else sigma_check(problem, est, model_raw, cancel)
+    sigma, correlation = est.sigma, est.correlation
     if check.get("bootstrap_p", 1.0) < ACCEPT_P:
-        message = (f"{message}; the sigmas do NOT describe this fit: refitted to its own model with new noise, "
-                   f"it moves {math.sqrt(check['bootstrap_d2']):.3g} of its sigmas (p = {check['bootstrap_p']:.2g}); "
-                   "the motion is so sensitive to its parameters that the valley of the minimum is narrower "
-                   "than the noise moves it")
+        message = (f"{message}; the linearised sigmas do NOT describe this fit: refitted to its own model with "
+                   f"new noise, it moves {math.sqrt(check['bootstrap_d2']):.3g} of them "
+                   f"(p = {check['bootstrap_p']:.2g}); the motion is so sensitive to its parameters that the "
+                   "valley of the minimum is narrower than the noise moves it")
+        if boot_cov is not None:
+            boot_sigma = np.sqrt(np.diag(boot_cov))
+            sigma = dict(zip(pmap.free, boot_sigma.tolist(), strict=True))
+            correlation = boot_cov / np.outer(boot_sigma, boot_sigma)
+            message = (f"{message}; the sigmas reported are the spread of {check['bootstrap_draws']} such refits "
+                       "(parametric bootstrap)")
     note = robust_note(problem, outliers)
     if note:
         message = f"{message}; {note}"
     if de.start != "de":
         message = f"{message}; search path: {path}"
     return SolarResult(
-        case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=est.sigma,
-        correlation=est.correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
+        case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=sigma,
+        correlation=correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
         chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
         # the sigma check's bootstrap refit counted too
         evaluations=problem.evaluations - ev0, wall_s=time.perf_counter() - t_start, history=search.history,
