@@ -200,8 +200,9 @@ def short_sample_case(tmp_path, population, max_generations, extra_de=""):
     returns the path. ``extra_de``: more ``[de]`` lines, e.g. ``"min_generations = 0"``."""
     text = SAMPLE_CASE.read_text()
     edits = [("population = 140", f"population = {population}"),
-             ("max_generations = 2000", f"max_generations = {max_generations}\nrestarts = 1\nstart = \"de\""
+             ("max_generations = 2000", f"max_generations = {max_generations}\nstart = \"de\""
                                         + (f"\n{extra_de}" if extra_de else "")),
+             ("restarts = 8", "restarts = 1"),
              ('file = "telemetry.csv"', f'file = "{SAMPLE_CASE.parent / "telemetry.csv"}"')]
     for old, new in edits:
         assert old in text, old

@@ -46,8 +46,9 @@ def _small_case_file(tmp):
     text = SAMPLE.read_text()
     for old, new in (("duration_s = 4080", "duration_s = 600"), ('albedo = "lambert"', 'albedo = "none"'),
                      ("population = 140", "population = 20"),
-                     ("max_generations = 2000", 'max_generations = 5\nmin_generations = 0\nrestarts = 1\n'
+                     ("max_generations = 2000", 'max_generations = 5\nmin_generations = 0\n'
                                                'strategy = "published"\nstart = "de"'),
+                     ("restarts = 8", "restarts = 1"),
                      ("patience = 30", "patience = 3"), ("polish = true", "polish = false"),
                      ('file = "telemetry.csv"', f'file = "{SAMPLE.parent / "telemetry.csv"}"')):
         assert old in text, old

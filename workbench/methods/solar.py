@@ -942,8 +942,8 @@ def sigma_check(problem, est, model_raw, cancel):
        (B. Efron and R. J. Tibshirani, An Introduction to the Bootstrap,
        Chapman and Hall, 1993, ch. 6); its p-value below
        :data:`~workbench.fit.noise_floor.ACCEPT_P` rejects the linearised sigmas;
-    3. then :data:`BOOTSTRAP_DRAWS` draws in all (the first included), and
-       the covariance of their offsets
+    3. then, for a fit at the noise floor, :data:`BOOTSTRAP_DRAWS` draws in
+       all (the first included), and the covariance of their offsets
        (:func:`workbench.fit.statistics.offset_covariance`) replaces the
        linearised one.
 
@@ -993,7 +993,8 @@ def sigma_check(problem, est, model_raw, cancel):
         return out, None
     d2 = mahalanobis2(offsets[0], sig, est.correlation)
     out.update(bootstrap_d2=d2, bootstrap_p=float(chi2_distribution.sf(d2, pmap.n_free)))
-    if out["bootstrap_p"] >= ACCEPT_P:
+    if out["bootstrap_p"] >= ACCEPT_P or not est.final.at_floor:
+        # a fit off the noise floor is flagged already: its sigmas are not worth the refits
         return out, None
     while len(offsets) < BOOTSTRAP_DRAWS and not cancel.is_set():
         offsets.append(offset())
