@@ -97,15 +97,15 @@ if __name__ == "__main__":
         summarise(pd.read_csv(a.from_rows))
         sys.exit(0)
     t0 = time.perf_counter()
+    if a.out:
+        Path(a.out).mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(a.workers) as pool:
         rows = []
         for row in pool.map(one_draw, [(d, a.seed) for d in range(a.draws)]):
             rows.append(row)
             print(f"draw {row['draw']:3d}: floor {row['floor']}, bootstrap refits {row['bootstrap_draws']}, "
                   f"e^T C^-1 e {row['mahalanobis2']:.1f}, {row['wall_s']:.0f} s", flush=True)
-    df = pd.DataFrame(rows)
-    if a.out:
-        Path(a.out).mkdir(parents=True, exist_ok=True)
-        df.to_csv(Path(a.out) / "rows.csv", index=False)
-    summarise(df)
+            if a.out:
+                pd.DataFrame(rows).to_csv(Path(a.out) / "rows.csv", index=False)
+    summarise(pd.DataFrame(rows))
     print(f"wall {time.perf_counter() - t0:.0f} s")

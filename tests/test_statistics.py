@@ -10,7 +10,11 @@ noise (Press et al., Numerical Recipes, ch. 15); the autocovariance
 variance ``sum_l gamma_l = gamma_0 (1 + rho) / (1 - rho)`` (Hamilton, Time
 Series Analysis, 1994, chs. 3 and 7); the hand-differentiated Hessian
 of a polynomial; the known covariance ``sigma^2 (X^T X)^-1`` of a Gaussian
-linear model, to which the Huber-White sandwich of its likelihood tends.
+linear model, to which the Huber-White sandwich of its likelihood tends;
+the distribution of ``e^T C^-1 e`` for a covariance estimated from K draws,
+simulated from its definition (independent Gaussian draws), against
+Hotelling's T^2 (Mardia, Kent and Bibby, Multivariate Analysis, 1979,
+th. 3.5.2).
 """
 
 import math
@@ -22,12 +26,15 @@ from scipy.signal import lfilter
 from scipy.stats import chi2
 
 from workbench.fit.statistics import (
+    LEVEL_3SIGMA,
     central_hessian,
     central_jacobian,
     covariance,
     hac_covariance,
     information_sigmas,
     newey_west_lags,
+    offset_covariance,
+    region_level,
     sample_scores,
     sandwich_covariance,
     two_data_covariance,
@@ -229,3 +236,41 @@ def test_information_sigmas_do_not_depend_on_the_parameters_units():
     twins[:, 3] = 1e-4 * twins[:, 1]
     sig = information_sigmas(twins, widths=np.full(4, 10.0))
     assert sig[1] == math.inf and sig[3] == math.inf and np.all(np.isfinite(sig[[0, 2]]))
+
+
+def test_the_3_sigma_region_of_a_covariance_from_k_draws_is_hotellings():
+    # truth: the definition. K zero-mean Gaussian draws of a correlated 10-vector give
+    # offset_covariance C; an independent error e of the same law. The fraction of
+    # e^T C^-1 e inside region_level(level, 10, K) is the level, within 4 binomial sigmas
+    # over 20,000 replicates; chi-square's level (C taken as known) is too narrow
+    rng = np.random.default_rng(11)
+    n, k, reps = 10, 50, 20000
+    a = rng.normal(size=(n, n))
+    sigma = a @ a.T + n * np.eye(n)
+    chol = np.linalg.cholesky(sigma)
+    d = rng.normal(size=(reps, k, n)) @ chol.T
+    e = rng.normal(size=(reps, n)) @ chol.T
+    d2 = np.empty(reps)
+    for r in range(reps):
+        c, _ = offset_covariance(d[r])
+        d2[r] = e[r] @ np.linalg.solve(c, e[r])
+    for level in (0.9, LEVEL_3SIGMA):
+        inside = np.mean(d2 <= region_level(level, n, k))
+        assert inside == pytest.approx(level, abs=4 * math.sqrt(level * (1 - level) / reps))
+    assert np.mean(d2 <= region_level(LEVEL_3SIGMA, n)) < LEVEL_3SIGMA - 0.02
+    # with C known, chi-square itself
+    assert region_level(LEVEL_3SIGMA, n) == pytest.approx(chi2.ppf(LEVEL_3SIGMA, n), rel=1e-12)
+    with pytest.raises(ValueError, match="draws must exceed"):
+        region_level(0.9, n, n)
+
+
+def test_offset_covariance_tends_to_the_covariance_of_the_draws():
+    # truth: the law the offsets are drawn from (zero mean), and their correlation;
+    # each variance within 5 of its sampling sigma sqrt(2 / K) in relative terms
+    rng = np.random.default_rng(12)
+    sigma = np.array([[4.0, 1.2, 0.0], [1.2, 1.0, -0.3], [0.0, -0.3, 0.25]])
+    k = 20000
+    d = rng.multivariate_normal(np.zeros(3), sigma, k)
+    cov, corr = offset_covariance(d)
+    np.testing.assert_allclose(np.diag(cov), np.diag(sigma), rtol=5 * math.sqrt(2 / k))
+    np.testing.assert_allclose(corr, sigma / np.sqrt(np.outer(np.diag(sigma), np.diag(sigma))), atol=0.03)

@@ -232,7 +232,7 @@ def test_a_narrow_valley_is_flagged_and_the_arc_continuation_reaches_the_truth_w
     check = result.sigma_check
     assert check["half_arc_ratio"] > HALF_ARC_RATIO and check["bootstrap_p"] < ACCEPT_P
     assert "the linearised sigmas do NOT describe this fit" in result.message
-    assert check["bootstrap_draws"] == BOOTSTRAP_DRAWS and result.sigmas_described
+    assert check["bootstrap_draws"] == BOOTSTRAP_DRAWS and not result.sigmas_described
     n = len(result.names)
     assert covariance_distance(result, truth) <= region_level(LEVEL_3SIGMA, n, BOOTSTRAP_DRAWS)
 
@@ -262,4 +262,4 @@ def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc(monkeypatch):
     check = result.sigma_check
     assert check["half_arc_ratio"] > 1.0
     assert np.isfinite(check["bootstrap_p"])
-    assert check["bootstrap_p"] < ACCEPT_P and check["bootstrap_draws"] == 12 and result.sigmas_described
+    assert check["bootstrap_p"] < ACCEPT_P and check["bootstrap_draws"] == 12 and not result.sigmas_described

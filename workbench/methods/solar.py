@@ -605,11 +605,13 @@ class SolarResult(FitResult):
     @property
     def sigmas_described(self):
         """False when the bootstrap of :func:`sigma_check` found the linearised sigmas far
-        too small for the error and they are still reported (the bootstrap covariance not
-        computed: cancelled, or a result saved before it); True otherwise."""
+        too small for the error; True when it was not needed, and for results saved before it.
+
+        Still false when the bootstrap covariance replaced them (``bootstrap_draws``): it
+        is nearer the error than the linearised one, not a verified description of it
+        (``docs/validation.md``, the bootstrap sigmas)."""
         p = self.sigma_check.get("bootstrap_p", math.nan)
-        rejected = math.isfinite(p) and p < ACCEPT_P
-        return not rejected or self.sigma_check.get("bootstrap_draws", 0) > 0
+        return not (math.isfinite(p) and p < ACCEPT_P)
 
     def robust_document(self):
         """``shadow_edge`` and ``outlier_test`` of the result JSON (``docs/formats.md``)."""
@@ -1132,7 +1134,8 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
             sigma = dict(zip(pmap.free, boot_sigma.tolist(), strict=True))
             correlation = boot_cov / np.outer(boot_sigma, boot_sigma)
             message = (f"{message}; the sigmas reported are the spread of {check['bootstrap_draws']} such refits "
-                       "(parametric bootstrap)")
+                       "(parametric bootstrap), nearer the error but still possibly too small: the spread about "
+                       "this estimate need not be the spread about the truth")
     note = robust_note(problem, outliers)
     if note:
         message = f"{message}; {note}"
