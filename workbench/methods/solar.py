@@ -818,7 +818,9 @@ HALF_ARC_RATIO = 100.0
 #: Refits of the parametric bootstrap whose spread replaces linearised sigmas
 #: that the sigma check rejects. Measured on recovery truth 39: 0.2 s a refit;
 #: its error lies at e^T C^-1 e = 8.5 of 50 refits' covariance, against
-#: 2.6e9 of the linearised one. The 3-sigma region of a covariance estimated
+#: 2.6e9 of the linearised one; on the sample case windowed to 2100-4080 s
+#: (1 s a refit) the errors are 0.3-2.2 of the bootstrap sigmas, but outside
+#: its 3-sigma region in 9 of 10 draws, so the sigmas stay flagged. The 3-sigma region of a covariance estimated
 #: from K draws is wider than chi-square's (Hotelling's T^2,
 #: :func:`workbench.fit.statistics.region_level`): 41.3 for 10 parameters
 #: and 50 draws, against 26.9.
