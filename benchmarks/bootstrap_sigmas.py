@@ -15,7 +15,7 @@ freedom (``workbench.fit.statistics.region_level``): the script prints the
 fraction inside its 3-sigma level and the median against T^2's, and per
 parameter the RMS error over the RMS reported sigma.
 
-    python benchmarks/bootstrap_sigmas.py --draws 20 --workers 2 --out benchmarks/results/bootstrap-sigmas
+    python benchmarks/bootstrap_sigmas.py --draws 10 --workers 2 --out benchmarks/results/bootstrap-sigmas
     python benchmarks/bootstrap_sigmas.py --from-rows benchmarks/results/bootstrap-sigmas/rows.csv
 """
 

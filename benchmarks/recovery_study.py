@@ -22,7 +22,9 @@ Sun-vector start). Two verdicts per truth:
   ``n_free`` degrees of freedom (26.9 for 10); for sigmas from a bootstrap
   of K refits (``bootstrap_draws``), Hotelling's T^2 point (41.3 for 50).
   With honest sigmas 0.27 % of fits miss it, where ``sigma``, a 3-sigma test
-  of each of the 10 parameters on its own, is missed by about 2.7 %.
+  of each of the 10 parameters on its own, is missed by about 2.7 % (it
+  takes 3 sigma for bootstrap sigmas too, where Student's t of K degrees of
+  freedom would be a little wider).
 
 Prints one line per truth and the totals (overall and for |w| <= 1 deg/s,
 the published Monte Carlo range); every miss should be flagged by the

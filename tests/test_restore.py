@@ -3,7 +3,8 @@
 The truth is the saved result JSON itself, the record of what its fit used:
 a result saved with its shadow-edge samples gives back that block; one
 saved without it (a result of the workbench before the shadow-edge
-weighting) used every sample, so restored it has no edge and writes none.
+weighting) used every sample, so restored it has no edge and writes none;
+a result whose sigmas came from the bootstrap says so again.
 """
 
 import json
@@ -46,6 +47,26 @@ def test_a_result_saved_before_the_shadow_edge_writes_no_edge_it_never_used(save
     assert again["shadow_edge"] is None
     # and saved again, it is shown again the same way
     assert restore_result(case, None, json.loads(json.dumps(again))).problem.edge is None
+
+
+def test_a_result_with_bootstrap_sigmas_gives_back_its_sigmas_and_their_source(saved):
+    # truth: the saved JSON. A result whose sigmas came from the bootstrap's refits
+    # (sigma_check.bootstrap_draws) is shown again with those sigmas, that source, and
+    # its flag; one saved before the key existed reported the linearised sigmas (0)
+    case, doc = saved
+    boot = json.loads(json.dumps(doc))
+    boot["sigma_check"].update(bootstrap_draws=50, bootstrap_d2=1.0e6, bootstrap_p=0.0)
+    for v in boot["parameters"].values():
+        if "sigma" in v:
+            v["sigma"] *= 3.0
+    back = restore_result(case, None, boot)
+    assert back.sigma_check["bootstrap_draws"] == 50 and not back.sigmas_described
+    again = back.to_json()
+    assert again["parameters"] == boot["parameters"] and again["sigma_check"] == boot["sigma_check"] | {
+        "sigmas_described": False}
+    old = json.loads(json.dumps(doc))
+    del old["sigma_check"]["bootstrap_draws"]
+    assert restore_result(case, None, old).sigma_check["bootstrap_draws"] == 0
 
 
 def test_a_saved_solar_gnss_result_is_shown_again_as_it_was_saved():

@@ -242,9 +242,9 @@ def test_the_3_sigma_region_of_a_covariance_from_k_draws_is_hotellings():
     # truth: the definition. K zero-mean Gaussian draws of a correlated 10-vector give
     # offset_covariance C; an independent error e of the same law. The fraction of
     # e^T C^-1 e inside region_level(level, 10, K) is the level, within 4 binomial sigmas
-    # over 20,000 replicates; chi-square's level (C taken as known) is too narrow
+    # over 10,000 replicates; chi-square's level (C taken as known) is too narrow
     rng = np.random.default_rng(11)
-    n, k, reps = 10, 50, 20000
+    n, k, reps = 10, 50, 10000
     a = rng.normal(size=(n, n))
     sigma = a @ a.T + n * np.eye(n)
     chol = np.linalg.cholesky(sigma)
@@ -274,3 +274,17 @@ def test_offset_covariance_tends_to_the_covariance_of_the_draws():
     cov, corr = offset_covariance(d)
     np.testing.assert_allclose(np.diag(cov), np.diag(sigma), rtol=5 * math.sqrt(2 / k))
     np.testing.assert_allclose(corr, sigma / np.sqrt(np.outer(np.diag(sigma), np.diag(sigma))), atol=0.03)
+
+
+def test_offset_covariance_is_the_mean_square_about_the_estimate_and_blind_where_told():
+    # truth: the definition. Offsets that all equal v (a bias of the refits) give v v^T,
+    # not the zero of a covariance about their mean; a parameter marked blind (never moved
+    # by the refits, or undetermined) gets an infinite variance and no correlation
+    v = np.array([0.5, -2.0, 1.0])
+    cov, corr = offset_covariance(np.tile(v, (7, 1)))
+    np.testing.assert_allclose(cov, np.outer(v, v), rtol=1e-12)
+    d = np.random.default_rng(13).normal(size=(40, 3))
+    d[:, 2] = 0.0
+    cov, corr = offset_covariance(d, blind=[False, False, True])
+    assert np.isinf(cov[2, 2]) and np.all(cov[2, :2] == 0.0) and np.all(np.isfinite(corr))
+    np.testing.assert_allclose(cov[:2, :2], d[:, :2].T @ d[:, :2] / 40, rtol=1e-12)

@@ -7,6 +7,7 @@ case for the number of model evaluations.
 """
 
 import dataclasses
+import math
 import threading
 from pathlib import Path
 from types import SimpleNamespace
@@ -249,7 +250,8 @@ def test_sigmas_of_a_regular_motion_pass_the_sigma_check():
     assert doc["sigma_check"]["sigmas_described"] is True
 
 
-def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc(monkeypatch):
+def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc_and_the_bootstrap_replaces_its_sigmas(
+        monkeypatch):
     # a window that starts late leaves the arc's first half without a sample (the check
     # took no rows there and failed); it splits the samples' own span instead. Here that
     # first half lies mostly in eclipse, so the ratio is large and the bootstrap runs.
@@ -263,3 +265,7 @@ def test_the_sigma_check_splits_the_samples_span_of_a_windowed_arc(monkeypatch):
     assert check["half_arc_ratio"] > 1.0
     assert np.isfinite(check["bootstrap_p"])
     assert check["bootstrap_p"] < ACCEPT_P and check["bootstrap_draws"] == 12 and not result.sigmas_described
+    assert "the sigmas reported are the spread of 12 such refits" in result.message
+    # replaced: the carried-back attitude's sigmas are degrees, the linearised ones
+    # (some hundred times smaller, docs/validation.md) would not be
+    assert all(math.degrees(result.sigma[n]) > 0.05 for n in ("psi", "alpha", "phi"))

@@ -374,8 +374,7 @@ def mahalanobis2(errors, sigma, correlation):
     return float(z @ np.linalg.lstsq(np.asarray(correlation, dtype=float), z, rcond=1e-12)[0])
 
 
-
-def offset_covariance(offsets):
+def offset_covariance(offsets, blind=None):
     """Covariance and correlation of an estimator's error from bootstrap refits.
 
     ``C = (1/K) sum_k d_k d_k^T`` over the K refits' offsets ``d_k`` from the
@@ -387,13 +386,17 @@ def offset_covariance(offsets):
     Parameters
     ----------
     offsets : array_like (K, n)
+    blind : array_like of bool (n,), optional
+        Parameters the refits say nothing of (never moved, or undetermined):
+        infinite variance, as :func:`covariance` gives them.
 
     Returns
     -------
     cov, corr : ndarray (n, n)
     """
     d = np.asarray(offsets, dtype=float)
-    return _finish(d.T @ d / len(d), np.zeros(d.shape[1], dtype=bool))
+    blind = np.zeros(d.shape[1], dtype=bool) if blind is None else np.asarray(blind, dtype=bool)
+    return _finish(d.T @ d / len(d), blind)
 
 
 def region_level(level, n, draws=None):

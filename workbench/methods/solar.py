@@ -816,15 +816,16 @@ def solar_ambiguities(problem, x, minima, residuals, model_error=None):
 HALF_ARC_RATIO = 100.0
 
 #: Refits of the parametric bootstrap whose spread replaces linearised sigmas
-#: that the sigma check rejects. Measured on recovery truth 39: 0.2 s a refit;
-#: its error lies at e^T C^-1 e = 8.5 of 50 refits' covariance, against
-#: 2.6e9 of the linearised one; on the sample case windowed to 2100-4080 s
-#: (1 s a refit) the errors are 0.3-2.2 of the bootstrap sigmas, but outside
-#: its 3-sigma region in 9 of 10 draws, so the sigmas stay flagged. The 3-sigma region of a covariance estimated
-#: from K draws is wider than chi-square's (Hotelling's T^2,
-#: :func:`workbench.fit.statistics.region_level`): 41.3 for 10 parameters
-#: and 50 draws, against 26.9.
+#: that the sigma check rejects. Measured on recovery truth 39: 0.2-0.6 s a
+#: refit. The 3-sigma region of a covariance estimated from K draws is wider
+#: than chi-square's (Hotelling's T^2,
+#: :func:`workbench.fit.statistics.region_level`): 41.3 for 10 parameters and
+#: 50 draws, against 26.9. The sigmas stay flagged: the bootstrap's spread is
+#: not verified (``docs/validation.md``, the bootstrap sigmas).
 BOOTSTRAP_DRAWS = 50
+
+#: The bootstrap's own stream of ``[de].seed`` (:func:`sigma_check`).
+BOOTSTRAP_STREAM = 0xB007
 
 #: The ``search_path`` of a result: which search gave the estimate.
 SEARCH_PATHS = {
@@ -922,7 +923,7 @@ def wrap_difference(pmap, d):
     return d
 
 
-def sigma_check(problem, est, model_raw, cancel):
+def sigma_check(problem, est, model_raw, cancel, report=None):
     """Do the linearised sigmas of ``est`` describe its error? (method S)
 
     The covariance of a least-squares fit assumes the chi-square is
@@ -949,7 +950,19 @@ def sigma_check(problem, est, model_raw, cancel):
     3. then, for a fit at the noise floor, :data:`BOOTSTRAP_DRAWS` draws in
        all (the first included), and the covariance of their offsets
        (:func:`workbench.fit.statistics.offset_covariance`) replaces the
-       linearised one.
+       linearised one; a parameter the refits never moved, or whose
+       linearised sigma is infinite, gets an infinite sigma.
+
+    The noise draws come from their own stream of ``[de].seed``
+    (:data:`BOOTSTRAP_STREAM`), not the one
+    :func:`workbench.simulation.simulate` draws a case's noise from with
+    the same seed: a draw equal to the data's own noise would move the refit
+    by the estimate's own error.
+
+    Parameters
+    ----------
+    report : callable, optional
+        ``report(stage, x, J)``, told of each refit after the first.
 
     Returns
     -------
@@ -957,8 +970,9 @@ def sigma_check(problem, est, model_raw, cancel):
         ``half_arc_ratio``; ``bootstrap_d2`` and ``bootstrap_p`` of the
         first draw (NaN when not needed); ``bootstrap_draws``, the refits
         the reported covariance comes from (0: the linearised one).
-    cov : ndarray (n_free, n_free) or None
-        The bootstrap covariance, None when the linearised one stands.
+    bootstrap : tuple of ndarray (n_free, n_free), or None
+        The bootstrap covariance and correlation; None when the linearised
+        ones stand.
     """
     pmap = problem.pmap
     use = problem.use
@@ -980,7 +994,7 @@ def sigma_check(problem, est, model_raw, cancel):
     if not ratio > HALF_ARC_RATIO:
         return out, None
     saved, outliers = problem.y_raw, problem.outliers
-    rng = np.random.default_rng(problem.case.de.seed)
+    rng = np.random.default_rng([problem.case.de.seed, BOOTSTRAP_STREAM])
     noise = problem.effective_noise(model_raw - saved)
 
     def offset():
@@ -997,15 +1011,19 @@ def sigma_check(problem, est, model_raw, cancel):
         return out, None
     d2 = mahalanobis2(offsets[0], sig, est.correlation)
     out.update(bootstrap_d2=d2, bootstrap_p=float(chi2_distribution.sf(d2, pmap.n_free)))
-    if out["bootstrap_p"] >= ACCEPT_P or not est.final.at_floor:
-        # a fit off the noise floor is flagged already: its sigmas are not worth the refits
+    # a fit off the noise floor is flagged already: its sigmas are not worth the refits;
+    # no more draws than parameters: the covariance would be singular
+    if out["bootstrap_p"] >= ACCEPT_P or not est.final.at_floor or BOOTSTRAP_DRAWS <= pmap.n_free:
         return out, None
     while len(offsets) < BOOTSTRAP_DRAWS and not cancel.is_set():
+        if report is not None:
+            report(f"bootstrap refit {len(offsets) + 1} of {BOOTSTRAP_DRAWS}", est.x, est.final.J)
         offsets.append(offset())
     if cancel.is_set():
         return out, None
     out["bootstrap_draws"] = len(offsets)
-    return out, offset_covariance(np.array(offsets))[0]
+    d = np.array(offsets)
+    return out, offset_covariance(d, blind=~np.isfinite(sig) | np.all(d == 0.0, axis=0))
 
 
 def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
@@ -1124,17 +1142,16 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         f"fit reached the noise floor ({test}{simplified})" if floor else
         f"fit did NOT reach the noise floor ({test} < {ACCEPT_P:g}{simplified}); "
         "the solution may be a local minimum")
-    check, boot_cov = ({}, None) if cancel.is_set() else sigma_check(problem, est, model_raw, cancel)
+    check, boot = ({}, None) if cancel.is_set() else sigma_check(problem, est, model_raw, cancel, search.report)
     sigma, correlation = est.sigma, est.correlation
     if check.get("bootstrap_p", 1.0) < ACCEPT_P:
         message = (f"{message}; the linearised sigmas do NOT describe this fit: refitted to its own model with "
                    f"new noise, it moves {math.sqrt(check['bootstrap_d2']):.3g} of them "
                    f"(p = {check['bootstrap_p']:.2g}); the motion is so sensitive to its parameters that the "
                    "valley of the minimum is narrower than the noise moves it")
-        if boot_cov is not None:
-            boot_sigma = np.sqrt(np.diag(boot_cov))
-            sigma = dict(zip(pmap.free, boot_sigma.tolist(), strict=True))
-            correlation = boot_cov / np.outer(boot_sigma, boot_sigma)
+        if boot is not None:
+            sigma = dict(zip(pmap.free, np.sqrt(np.diag(boot[0])).tolist(), strict=True))
+            correlation = boot[1]
             message = (f"{message}; the sigmas reported are the spread of {check['bootstrap_draws']} such refits "
                        "(parametric bootstrap), nearer the error but still possibly too small: the spread about "
                        "this estimate need not be the spread about the truth")
@@ -1147,7 +1164,7 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
         case=case, names=list(pmap.free), x=x, values=pmap.values(x), sigma=sigma,
         correlation=correlation, J=J_raw, n_points=n_raw, sigma_fit=sigma_fit,
         chi2=final.chi2, floor_reached=bool(floor), generations=search.generations,
-        # the sigma check's bootstrap refit counted too
+        # the sigma check's bootstrap refits counted too
         evaluations=problem.evaluations - ev0, wall_s=time.perf_counter() - t_start, history=search.history,
         minima=search.minima, t=problem.arc.t, q=q[0], omega_B=w[0], cancelled=cancel.is_set(),
         message=message, problem=problem, ambiguities=ambiguities,
