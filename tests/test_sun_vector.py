@@ -229,7 +229,7 @@ def test_a_narrow_valley_is_flagged_and_the_arc_continuation_reaches_the_truth_w
     # than its error (e^T C^-1 e = 2.6e9), which a new noise draw shows; the spread of
     # BOOTSTRAP_DRAWS refits replaces them, and the simulator's truth lies inside its
     # 3-sigma region (Hotelling's T^2 level for a covariance of that many draws;
-    # measured 8.5 against 41.3)
+    # measured 9.2 against 41.3)
     check = result.sigma_check
     assert check["half_arc_ratio"] > HALF_ARC_RATIO and check["bootstrap_p"] < ACCEPT_P
     assert "the linearised sigmas do NOT describe this fit" in result.message
