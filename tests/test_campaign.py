@@ -9,6 +9,7 @@ the same rows, none lost and none duplicated.
 """
 
 import dataclasses
+import json
 import math
 import os
 import shutil
@@ -272,10 +273,17 @@ def test_a_file_without_its_search_start_counts_as_made_by_de_alone(tmp_path, cl
 
 
 def test_a_method_s_file_judged_by_the_chi_square_alone_is_not_resumed(tmp_path, client):
-    # truth: the committed Sun-vector study, made before the whiteness test joined the
-    # noise-floor verdict; its rows and new ones would be judged by two tests
+    # truth: a file as the workbench wrote it before the whiteness test joined the
+    # noise-floor verdict (the committed Sun-vector study without its noise_floor_test
+    # record, which files of that time lack); its rows and new ones would be judged by
+    # two tests
     out = tmp_path / "mc-solar.parquet"
-    shutil.copy(ROOT / "benchmarks" / "results" / "mc-solar-400-sun-vector" / "mc-solar.parquet", out)
+    table = pq.read_table(ROOT / "benchmarks" / "results" / "mc-solar-400-sun-vector" / "mc-solar.parquet")
+    md = dict(table.schema.metadata)
+    meta = json.loads(md[b"workbench.campaign"])
+    assert meta.pop("noise_floor_test") == "chi-square and residual whiteness"
+    md[b"workbench.campaign"] = json.dumps(meta).encode()
+    pq.write_table(table.replace_schema_metadata(md), out)
     before = out.read_bytes()
     case = load_case(ROOT / "data" / "aist-like" / "montecarlo.toml")
     with pytest.raises(InputError, match="noise-floor test 'chi-square'"):
