@@ -72,7 +72,7 @@ from workbench.core.constants import R_EARTH_MEAN
 from workbench.core.frames import attitude_matrix, quaternion_normalize
 from workbench.io.atomic import write_text_atomic
 from workbench.methods.joint import currents_part, log_part
-from workbench.methods.registry import GNSS, JOINT, TUMBLER, method_of, method_of_result
+from workbench.methods.registry import TUMBLER, method_of_result
 from workbench.methods.tumbler import SUN_I
 
 #: viridis (matplotlib's table, as in Bokeh's Viridis256) at entries 0, 16, ..., 240, 255
@@ -240,21 +240,8 @@ class SceneData:
         method G, S+G or the free tumbler)."""
         if method_of_result(result) is TUMBLER:
             return scene_data_from_tumbler(result)
-        arc = result.problem.arc
-        case = result.case
-        k = len(case.panels)
-        if method_of(case) is GNSS:
-            return scene_data_from_problem(result.problem, result.q, None)
-        if method_of(case) is JOINT:
-            return scene_data_from_problem(result.problem, result.q, result.model_grid)
-        return cls(t=np.asarray(result.t, float), q=np.asarray(result.q, float),
-                   sun_O=np.asarray(arc.sun_O, float),
-                   r_norm=np.linalg.norm(np.asarray(arc.r_eci, float), axis=-1),
-                   illum=np.asarray(arc.illum, float),
-                   panels=np.asarray(case.panels, float),
-                   imax_a=np.broadcast_to(np.asarray(case.imax_a, float), (k,)).copy(),
-                   model=np.asarray(result.model_grid, float),
-                   measured=np.asarray(result.problem.y, float))
+        # methods S, G and S+G: the arrays of the result's problem, its fitted attitude and currents
+        return scene_data_from_problem(result.problem, result.q, getattr(result, "model_grid", None))
 
 
 def scene_data_from_tumbler(result):
