@@ -11,10 +11,12 @@ import pytest
 from helpers import assert_same_numbers
 
 from workbench.core.errors import InputError
+from workbench.core.frames import attitude_matrix
+from workbench.fit.attitude import initial_quaternion
 from workbench.fit.statistics import LEVEL_3SIGMA, region_level
 from workbench.io.case import load_case
 from workbench.methods import covariance_distance, method_of, reconstruct
-from workbench.methods.joint import JointData, build_joint_problem
+from workbench.methods.joint import JointData, build_joint_problem, joint_rotations, joint_turn_words
 from workbench.simulation import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,3 +146,36 @@ def test_in_shadow_the_joint_fit_is_method_gs_fit_polished_on_both_data():
     off = min(float(quaternion_distance(joint.q[0], q)) for q in (g.q[0], twin))
     assert math.degrees(off) < 0.5
     assert any("180 deg about the antenna axis" in p["source"] for p in joint.ambiguities["partners"])
+
+
+def test_each_search_candidate_is_labelled_with_the_turn_that_made_it():
+    # truth: the geometry of each candidate's t0 attitude against the start's: a turn
+    # by the labelled angle about the Sun line (rotation angle from the trace of
+    # A_i A_x^T, its axis the Sun line), or for an antenna twin the same antenna
+    # axis in the orbital frame as the candidate it was made from
+    case = load_case(DEMO)
+    pr = build_joint_problem(case)
+    x = pr.pmap.vector(case.truth)
+    cands = joint_rotations(pr, x)
+    n_turns = len(cands) // 2
+    assert len(cands) == 2 * n_turns and n_turns == 12     # the demo's antenna lies on a body axis
+    describe = joint_turn_words(n_turns)
+    sun_O = pr.solar.arc.sun_O[0]
+    A_x = attitude_matrix(initial_quaternion(pr.pmap, x))
+    for i in range(1, len(cands)):
+        words = describe(i)
+        parent = cands[i % n_turns]
+        A_p = attitude_matrix(initial_quaternion(pr.pmap, parent))
+        turn = float(words.split()[1]) if words.startswith("turned") else 0.0
+        # A_p = A_x R^T with R the turn about sun_O (body turned in the orbital frame)
+        R = A_p.T @ A_x
+        angle = math.degrees(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        assert angle == pytest.approx(min(turn, 360 - turn), abs=1e-6), words
+        if turn:
+            assert np.allclose(R @ sun_O, sun_O, atol=1e-9), words
+        assert words.endswith("its antenna twin") == (i >= n_turns)
+        if i >= n_turns:
+            zeta = pr.gnss.zeta(np.array([cands[i], parent]))[:, 0]
+            assert np.allclose(zeta[0], zeta[1], atol=1e-9), words
+            assert not np.allclose(cands[i], parent)
+    assert max(float(describe(i).split()[1]) for i in range(1, len(cands)) if describe(i).startswith("turned")) == 330

@@ -203,17 +203,26 @@ def progress_reporter(problem, t_start, ev0, on_generation, state):
     return report
 
 
-def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_each=True, until_floor=False):
+def turn_words(axis_name):
+    """``describe(i)``: the turn of candidate ``i`` of :func:`workbench.fit.attitude.rotations_about`
+    at :data:`ROTATION_STEP_DEG` about ``axis_name``, in words."""
+    return lambda i: f"turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}"
+
+
+def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_each=True, until_floor=False,
+                  describe=None):
     """The minima of the candidates ``cands`` (n, n_free), each polished
     (``polish_each``, else only wrapped into the box) and labelled ``source``
-    plus its turn about ``axis_name``; until ``cancel`` is set, or, with
+    plus ``describe(i)``, the turn that made candidate ``i`` > 0 (default
+    :func:`turn_words` of ``axis_name``); until ``cancel`` is set, or, with
     ``until_floor``, until one reaches the noise floor."""
+    describe = describe or turn_words(axis_name)
     found = []
     for i, c in enumerate(cands):
         if cancel.is_set():
             break
         xs = polish(problem, c)[0] if polish_each else wrap_free(problem.pmap, c)
-        label = source + (f", turned {i * ROTATION_STEP_DEG:.0f} deg about {axis_name}" if i else "")
+        label = source + (f", {describe(i)}" if i else "")
         found.append(minimum(problem, xs, label))
         if until_floor and found[-1].at_floor:
             break
@@ -221,14 +230,15 @@ def turned_minima(problem, cands, minimum, cancel, source, axis_name, polish_eac
 
 
 def start_minima(problem, x, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name, source,
-                 scan_stage, until_floor=False):
+                 scan_stage, until_floor=False, describe=None):
     """A :class:`Search` from one start ``x`` instead of DE runs: ``x`` turned
     by ``rotations(x)`` about ``axis_name``, each candidate polished (as after a
     DE run of :func:`search_minima`), the distinct minima kept; with
     ``until_floor`` the turns stop at the first that reaches the noise floor
-    (``x`` itself first)."""
+    (``x`` itself first); ``describe`` as in :func:`turned_minima`."""
     report = progress_reporter(problem, t_start, ev0, on_generation, {"restart": 0, "generations": 0})
-    found = turned_minima(problem, rotations(x), minimum, cancel, source, axis_name, until_floor=until_floor)
+    found = turned_minima(problem, rotations(x), minimum, cancel, source, axis_name, until_floor=until_floor,
+                          describe=describe)
     if not found:
         found.append(minimum(problem, wrap_free(problem.pmap, x), source))
     minima: list = []
@@ -239,7 +249,7 @@ def start_minima(problem, x, t_start, ev0, on_generation, cancel, minimum, rotat
 
 
 def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotations, axis_name,
-                  scan_stage):
+                  scan_stage, describe=None):
     """The restart loop common to methods S and G.
 
     Each DE run's best is turned about ``axis_name`` by ``rotations(x)``
@@ -253,6 +263,8 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
         ``minimum(problem, x, source)`` -> :class:`Minimum`.
     rotations : callable
         ``rotations(x)`` -> candidates (n, n_free), the first ``x``.
+    describe : callable, optional
+        ``describe(i)``, the turn of candidate ``i`` in words (:func:`turned_minima`).
 
     Returns
     -------
@@ -276,7 +288,7 @@ def search_minima(problem, t_start, ev0, on_generation, cancel, minimum, rotatio
             break
         cands = np.atleast_2d(run.x) if published else rotations(run.x)
         found = turned_minima(problem, cands, minimum, cancel, f"de seed {de.seed + k}", axis_name,
-                              polish_each=de.polish or not published)
+                              polish_each=de.polish or not published, describe=describe)
         if not found:       # cancelled before the first polish
             found.append(minimum(problem, wrap_free(pmap, run.x), f"de seed {de.seed + k}"))
         merge_minima(minima, found)

@@ -69,6 +69,7 @@ from workbench.methods.solar import (
     PARTNER_NFEV,
     SEARCH_PATHS,
     SUN_LINE_PARTNER_STEP_DEG,
+    SUN_LINE_STEP_DEG,
     build_problem,
     floor_words,
     sun_line_rotations,
@@ -349,6 +350,19 @@ def joint_rotations(problem, x):
     return np.vstack([turns] + twins) if twins else turns
 
 
+def joint_turn_words(n_turns):
+    """``describe(i)`` (:func:`workbench.fit.search.turned_minima`) of candidate ``i``
+    of :func:`joint_rotations`: one of its ``n_turns`` turns about the Sun line,
+    from ``i = n_turns`` on the antenna twin of one."""
+    def describe(i):
+        turn = i % n_turns
+        words = f"turned {turn * SUN_LINE_STEP_DEG:.0f} deg about the Sun line" if turn else ""
+        if i < n_turns:
+            return words
+        return f"{words}, its antenna twin" if words else "its antenna twin"
+    return describe
+
+
 def joint_candidate(problem, x, source):
     """A :class:`~workbench.fit.ambiguity.Candidate` of the ambiguity report: the
     joint chi-square; kept directions the Sun in body axes at the lit grid
@@ -532,12 +546,14 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
         def rotations(v):
             return joint_rotations(problem, v)
         axis = "the Sun line and the antenna axis"
+        describe = joint_turn_words(len(sun_line_rotations(problem.solar, 0.5 * (pmap.lower + pmap.upper))))
     else:
         # no sunlit sample: the currents fix nothing of the attitude, and the blind
         # direction left is method G's, the turn about the antenna axis
         def rotations(v):
             return axis_rotations(problem.gnss, v)
         axis = "the antenna axis"
+        describe = None
     est, path, earlier = None, SEARCH_PATHS["de"], []
     series = problem.solar.sun_series()
     x_start = 0.5 * (pmap.lower + pmap.upper)
@@ -548,7 +564,7 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
             problem.weigh_axes(x_start)
             search = start_minima(problem, x_start, t_start, ev0, on_generation, cancel, joint_minimum, rotations,
                                   axis, f"sun-vector fit ({series.n} Sun directions)", "sun-vector scan",
-                                  until_floor=True)
+                                  until_floor=True, describe=describe)
             est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
             path = SEARCH_PATHS["sun-vector"]
         if not sun or not (est.final.at_floor or cancel.is_set()):
@@ -570,7 +586,7 @@ def reconstruct_joint(case, telemetry=None, on_generation=None, cancel=None, pro
         if math.isnan(problem.sigma_axis):
             problem.weigh_axes(x_start)
         search = search_minima(problem, t_start, ev0, on_generation, cancel, joint_minimum, rotations, axis,
-                               "rotation scan")
+                               "rotation scan", describe=describe)
         # the starts' minima stay candidates (scored under the same weights): the best of all is the estimate
         merge_minima(search.minima, rescore(problem, earlier))
         est = final_estimate(problem, search, cancel, joint_minimum, "polish on both data", on="raw")
