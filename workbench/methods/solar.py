@@ -19,6 +19,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +29,17 @@ from workbench.core.arc import arc_grid, prepare_arc
 from workbench.core.environment import SHADOW_RADIUS_BAND_M, check_arc_epoch, shadow_edge
 from workbench.core.errors import InputError
 from workbench.core.forward import ParameterMap, attitude_at, attitude_histories, check_inertia, model_currents
-from workbench.core.frames import attitude_matrix, euler_from_quaternion, quaternion_distance, rotate, wrap_angle
+from workbench.core.frames import (
+    attitude_matrix,
+    euler_from_quaternion,
+    quaternion_distance,
+    quaternion_from_euler,
+    rotate,
+    wrap_angle,
+)
 from workbench.core.sensors import panel_currents_batch
 from workbench.fit.ambiguity import Candidate, ambiguity_report
-from workbench.fit.attitude import initial_quaternion, rotations_about
+from workbench.fit.attitude import full_attitude_box, initial_quaternion, rotations_about, wrap_free
 from workbench.fit.noise_floor import ACCEPT_P, channel_floor_test, unabsorbed_model_error, von_neumann_dof
 from workbench.fit.outliers import Outliers, find_outliers
 from workbench.fit.polish import polish, steps
@@ -39,14 +47,18 @@ from workbench.fit.results import FitResult, insert_after, jsonable
 from workbench.fit.search import (
     ROTATION_STEP_DEG,
     Minimum,
+    Search,
+    continuation_windows,
     continue_search,
     continued_minimum,
     final_estimate,
     fit_setup,
     progress_reporter,
+    run_de,
     search_minima,
     start_minima,
 )
+from workbench.fit.shooting import propagated_covariances, shoot, states_backward, two_sided_states
 from workbench.fit.statistics import central_jacobian, covariance, mahalanobis2, offset_covariance
 from workbench.fit.sun_vector_start import MIN_ESTIMATES, fit_sun_series, sun_vector_series
 from workbench.io.case import Parameter
@@ -833,6 +845,7 @@ SEARCH_PATHS = {
     "sun-vector": "sun-vector",
     "continuation": "sun-vector, arc continuation",
     "fallback": "sun-vector, then differential evolution",
+    "bridge": "sun-vector, then differential evolution, then multiple shooting across the eclipse",
     "no-sun": "differential evolution: fewer than three non-coplanar lit normals",
 }
 
@@ -1072,6 +1085,244 @@ def sun_vector_estimate(problem, t_start, ev0, on_generation, cancel):
     return None, SEARCH_PATHS["fallback"]
 
 
+#: A gap between lit samples longer than this, s (an eclipse), is bridged by
+#: multiple shooting when the search misses the noise floor (:func:`bridged_minimum`)
+BRIDGE_GAP_S = 600.0
+#: Node spacing across the gap, s
+BRIDGE_NODE_S = 60.0
+#: The fit after the gap keeps the parameters of the motion (inertia, magnetic
+#: coefficient, albedo) within this many sigmas of the fit before it
+BRIDGE_SIGMAS = 6.0
+#: ... and its rates within this factor of the largest rate component the fit
+#: before the gap reaches when carried across (or the case's box, if wider)
+BRIDGE_RATE_MARGIN = 1.25
+#: The parameters of the state at t0; the others are the motion's constants
+STATE = ("wx", "wy", "wz", "psi", "alpha", "phi")
+
+
+def lit_gap(problem):
+    """The longest gap ``(t_before, t_after)``, s, between measured lit samples off
+    the shadow edge, when longer than :data:`BRIDGE_GAP_S`; else None."""
+    lit = (problem.samples.illum > 0.5) & np.any(np.isfinite(problem.y_raw), axis=1)
+    if problem.edge is not None:
+        lit &= ~problem.edge
+    t = problem.samples.t[lit]
+    if len(t) < 2:
+        return None
+    k = int(np.argmax(np.diff(t)))
+    return (float(t[k]), float(t[k + 1])) if t[k + 1] - t[k] > BRIDGE_GAP_S else None
+
+
+def segment_problem(problem, t0, t1, parameters=None):
+    """The method-S problem of the arc's stretch ``[t0, t1]`` s (grid points), its
+    free parameters those of the state at ``t0`` (``parameters``: other bounds)."""
+    case = problem.case.replace(start=problem.arc.epoch + timedelta(seconds=t0), duration_s=t1 - t0,
+                                parameters=parameters or problem.case.parameters)
+    return build_problem(case, problem.telemetry)
+
+
+def segment_estimate(problem, cancel):
+    """A stretch's own fit, or None when it misses the noise floor.
+
+    The Sun-vector start (:func:`sun_vector_estimate`); when it misses the
+    floor, up to ``[de].restarts`` DE runs on the first window of the arc
+    continuation (:func:`workbench.fit.search.continuation_windows`), where a
+    fast tumbler's valleys are still wide, each polished there and followed
+    by the continuation (:func:`workbench.fit.search.continued_minimum`) over
+    the stretch, until one reaches the floor.
+    """
+    t_start = time.perf_counter()
+    est, _ = sun_vector_estimate(problem, t_start, problem.evaluations, None, cancel)
+    if est is not None or cancel.is_set():
+        return None if cancel.is_set() else est
+    de = problem.case.de
+    t0, t1 = problem.sample_span()
+    first = continuation_windows(t1, t_start=t0)[0]
+    for k in range(de.restarts):
+        try:
+            problem.continuation_end_s = first
+            run = run_de(problem, de.seed + k, cancel=cancel)
+            x = polish(problem, run.x, on="raw")[0]
+        finally:
+            problem.continuation_end_s = None
+        if cancel.is_set():
+            return None
+        found = continued_minimum(problem, x, solar_minimum, cancel, f"de seed {de.seed + k} on {first - t0:.0f} s")
+        if found.at_floor and not cancel.is_set():
+            search = Search(minima=[found], history=run.history, generations=run.generations, message="",
+                            report=progress_reporter(problem, t_start, 0, None, {"restart": k, "generations": 0}))
+            est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
+                                 label="")
+            return est if est.final.at_floor else None
+    return None
+
+
+def shooting_residuals(problem, x, constants, t_nodes):
+    """The data of ``problem`` as :func:`workbench.fit.shooting.shoot` takes them.
+
+    Parameters
+    ----------
+    x : ndarray (n_free,)
+        A fit, for the noise sigma of channels without one
+        (:meth:`Problem.effective_noise`) and the values of the parameters
+        that are not ``constants``.
+    constants : list of str
+        The free parameters of the motion the shooting fits (not the state).
+    t_nodes : ndarray (M,)
+        Node times, s.
+
+    Returns
+    -------
+    residuals : callable
+        ``residuals(q, omega_B, c)``: the raw residuals where
+        :attr:`Problem.use`, over their channels' noise sigma, of the
+        histories (n, 4), (n, 3) on the arc's grid and the constants ``c``.
+    row_node : ndarray (m, 2) of int
+        The nodes each residual depends on: the one starting its segment,
+        and the next for a sample after the segment's last grid point but one
+        (interpolated from the next node's state).
+    """
+    pmap, case, arc, s = problem.pmap, problem.case, problem.arc, problem.samples
+    use, y, on = problem.use, np.nan_to_num(problem.y_raw), problem._on_grid
+    per_row = problem.effective_noise(problem.raw_currents(x[None, :])[0] - y)[np.nonzero(use)[1]]
+    t_rows = s.t[np.nonzero(use)[0]]
+    h = float(arc.t[1] - arc.t[0])
+    last = len(t_nodes) - 1
+    first = np.clip(np.searchsorted(t_nodes, t_rows + 1e-6, side="right") - 1, 0, last)
+    # a sample between the segment's last two grid points is interpolated from both
+    near_end = (first < last) & (t_rows > np.take(t_nodes, np.minimum(first + 1, last)) - h + 1e-6)
+    row_node = np.stack([first, np.where(near_end & (on is None), first + 1, first)], axis=1)
+
+    def residuals(q, w, c):
+        P = pmap.full(pmap.vector({**pmap.values(x), **dict(zip(constants, c, strict=True))})[None, :])
+        problem.evaluations += 1
+        qs = q[None, on] if on is not None else attitude_at(arc, q[None], w[None], s.t)
+        cur = panel_currents_batch(qs, s.sun_O, s.illum, case.panels, case.imax_a, P["A"], s.albedo_model,
+                                   s.albedo_terms)[0]
+        return (cur - y)[use] / per_row
+
+    return residuals, row_node
+
+
+def bridged_minimum(problem, cancel, report=None):
+    """The minimum of one motion through the data on both sides of an eclipse.
+
+    For a fast tumbler the valleys of J after a long gap in the data are
+    narrower than the errors of any start carried across it (recovery truth
+    78 in ``docs/validation.md``). Instead:
+
+    1. the stretches before and after the gap (:func:`lit_gap`) are fitted
+       alone (:func:`segment_estimate`); after it, the motion's constants
+       within :data:`BRIDGE_SIGMAS` of the fit before, its rates in a box
+       :data:`BRIDGE_RATE_MARGIN` times the largest the fit before reaches;
+    2. states every :data:`BRIDGE_NODE_S` along the arc: each side's own
+       motion on its side, and across the gap the two motions carried
+       forward and backward with their covariances, combined by the
+       two-filter rule (:func:`workbench.fit.shooting.two_sided_states`);
+    3. multiple shooting from those states joins them into one motion
+       (:func:`workbench.fit.shooting.shoot`), the rates at t0 in the case's box;
+    4. its constants and state at t0 are the parameters of the minimum.
+
+    Parameters
+    ----------
+    report : callable, optional
+        ``report(stage)``, told of each step.
+
+    Returns
+    -------
+    Minimum or None
+        None when the arc has no such gap, the state at t0 is not free over
+        its whole box, or a stretch alone misses the noise floor.
+    """
+    pmap, case, arc = problem.pmap, problem.case, problem.arc
+    gap = lit_gap(problem)
+    if gap is None or not all(n in pmap.free for n in STATE) or not full_attitude_box(pmap):
+        return None
+    h = float(arc.t[1] - arc.t[0])
+    t_first, t_last = h * math.ceil(gap[0] / h - 1e-9), h * math.floor(gap[1] / h + 1e-9)
+    t_end = float(arc.t[-1])
+    tell = report or (lambda stage: None)
+    tell(f"fit before the gap ({gap[0]:.0f} s)")
+    head_p = segment_problem(problem, 0.0, t_first)
+    head = segment_estimate(head_p, cancel)
+    problem.evaluations += head_p.evaluations
+    sig_head = np.array([head.sigma[n] for n in pmap.free]) if head is not None else None
+    if head is None or cancel.is_set() or not np.all(np.isfinite(sig_head) & (sig_head > 0)):
+        return None
+    constants = [n for n in pmap.free if n not in STATE]
+    q_f, w_f = problem.histories(head.x[None, :])
+    rate_max = BRIDGE_RATE_MARGIN * float(np.max(np.abs(w_f[0])))
+    parameters = dict(case.parameters)
+    for n in pmap.free:
+        lo, hi = case.parameters[n].bounds
+        if n in ("wx", "wy", "wz"):
+            lo, hi = min(lo, -rate_max), max(hi, rate_max)
+        elif n in constants:
+            v, d = head.x[pmap.free.index(n)], BRIDGE_SIGMAS * head.sigma[n]
+            lo, hi = max(lo, v - d), min(hi, v + d)
+        parameters[n] = Parameter(n, bounds=(lo, hi))
+    tell(f"fit after the gap ({gap[1]:.0f} s)")
+    tail_p = segment_problem(problem, t_last, t_end, parameters)
+    tail = segment_estimate(tail_p, cancel)
+    problem.evaluations += tail_p.evaluations
+    sig_tail = np.array([tail.sigma[n] for n in tail_p.pmap.free]) if tail is not None else None
+    if tail is None or cancel.is_set() or not np.all(np.isfinite(sig_tail) & (sig_tail > 0)):
+        return None
+
+    def dynamics(c):
+        P = pmap.full(with_constants(c)[None, :])
+        return (P["lambda"], P["mu"], P["p"], P["k_a"], case.center_of_pressure_m, "magnetic" in case.torques,
+                "aero" in case.torques)
+
+    def with_constants(c, x=head.x):
+        return pmap.vector({**pmap.values(x), **dict(zip(constants, c, strict=True))})
+
+    tell("the two sides carried across the gap")
+    t_nodes = h * np.unique(np.rint(np.linspace(0.0, t_end, int(round(t_end / BRIDGE_NODE_S)) + 1) / h))
+    k_nodes = np.rint(t_nodes / h).astype(int)
+    inside = (t_nodes > t_first) & (t_nodes < t_last)
+    # forward: the fit before the gap and its parameters moved one at a time
+    dx = 1e-3 * sig_head
+    q_m, w_m = problem.histories(np.vstack([head.x, head.x + np.diag(dx)]))
+    k_in = k_nodes[inside]
+    cov_f = propagated_covariances(q_m[0, k_in], w_m[0, k_in], q_m[1:, k_in], w_m[1:, k_in], dx, head.cov)
+    # backward: the fit after it, from its state at its first sample
+    dt = 1e-3 * sig_tail
+    moved = []
+    for x in np.vstack([tail.x, tail.x + np.diag(dt)]):
+        v = tail_p.pmap.values(x)
+        lam, mu, p, k_a, d_B, magnetic, aero = dynamics([v[n] for n in constants])
+        q_t0 = quaternion_from_euler(v["psi"], v["alpha"], v["phi"])
+        moved.append(states_backward(arc.env, t_last, q_t0 / np.linalg.norm(q_t0), [v["wx"], v["wy"], v["wz"]],
+                                     t_nodes[inside], float(lam[0]), float(mu[0]), float(p[0]), float(k_a[0]), d_B,
+                                     magnetic, aero))
+        if cancel.is_set():
+            return None
+    q_b, w_b = np.array([m[0] for m in moved]), np.array([m[1] for m in moved])
+    cov_b = propagated_covariances(q_b[0], w_b[0], q_b[1:], w_b[1:], dt, tail.cov)
+    q_n, w_n = q_m[0, k_nodes].copy(), w_m[0, k_nodes].copy()
+    q_n[inside], w_n[inside], _ = two_sided_states(q_m[0, k_in], w_m[0, k_in], cov_f, q_b[0], w_b[0], cov_b)
+    after = t_nodes >= t_last
+    q_t, w_t = tail_p.histories(tail.x[None, :])
+    k_t = k_nodes[after] - int(round(t_last / h))
+    q_n[after], w_n[after] = q_t[0, k_t], w_t[0, k_t]
+
+    residuals, row_node = shooting_residuals(problem, head.x, constants, t_nodes)
+    tell(f"multiple shooting along the arc ({len(t_nodes)} nodes)")
+    ci = [pmap.free.index(n) for n in constants]
+    wi = [pmap.free.index(n) for n in ("wx", "wy", "wz")]
+    c, q_n, w_n, _ = shoot(residuals, row_node, head.x[ci],
+                           ([parameters[n].bounds[0] for n in constants], [parameters[n].bounds[1] for n in constants]),
+                           sig_head[ci], dynamics, arc.env, t_nodes, q_n, w_n, (pmap.lower[wi], pmap.upper[wi]), cancel)
+    if cancel.is_set():
+        return None
+    psi, alpha, phi = euler_from_quaternion(q_n[0])
+    x = pmap.vector({**pmap.values(with_constants(c)), "wx": w_n[0, 0], "wy": w_n[0, 1], "wz": w_n[0, 2],
+                     "psi": float(psi), "alpha": float(alpha), "phi": float(phi)})
+    return solar_minimum(problem, wrap_free(pmap, x),
+                         f"multiple shooting across the gap {gap[0]:.0f}-{gap[1]:.0f} s")
+
+
 def floor_words(m):
     """The noise-floor test of the minimum ``m`` in words, for the result's message."""
     test = f"reduced chi-square {m.chi2:.2f} at {m.dof} dof, p = {m.chi2_p:.2g}"
@@ -1122,6 +1373,14 @@ def reconstruct_solar(case, telemetry=None, on_generation=None, cancel=None, pro
                                lambda x: sun_line_rotations(problem, x), "the Sun line", "sun-line scan")
         est = final_estimate(problem, search, cancel, solar_minimum, "polish on raw samples", on="raw",
                              label=", polished on raw samples")
+        if de.start == "sun-vector" and not (est.final.at_floor or cancel.is_set()):
+            best = est
+            bridged = bridged_minimum(problem, cancel, lambda stage: best.search.report(stage, best.x, best.final.J))
+            if bridged is not None and bridged.at_floor and not cancel.is_set():
+                est.search.minima.insert(0, bridged)
+                est = final_estimate(problem, est.search, cancel, solar_minimum, "polish on raw samples", on="raw",
+                                     label="")
+                path = SEARCH_PATHS["bridge"]
     search = est.search
     est, outliers = find_sample_outliers(problem, search, est, cancel)
     x, res, final = est.x, est.res, est.final
