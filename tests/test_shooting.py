@@ -3,11 +3,14 @@ the simulator's motion, an independent integrator, brute-force draws and the
 information form of two Gaussians."""
 
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from workbench.core.frames import euler_from_quaternion, quaternion_from_euler
+from workbench.fit import shooting
 from workbench.fit.polish import polish
 from workbench.fit.shooting import (
     AGREE_D2,
@@ -20,6 +23,7 @@ from workbench.fit.shooting import (
 )
 from workbench.fit.statistics import covariance
 from workbench.io.case import load_case
+from workbench.methods import solar
 from workbench.methods.solar import BRIDGE_GAP_S, STATE, build_problem, lit_gap, shooting_residuals, wrap_difference
 from workbench.simulation import simulate
 
@@ -175,3 +179,26 @@ def test_the_gap_bridged_is_the_eclipse_of_the_simulated_currents():
     assert inside.any() and not lit[inside].any()
     assert t1 - t0 > BRIDGE_GAP_S
     assert lit_gap(short_problem(1200.0)[0]) is None
+
+
+@pytest.mark.slow
+def test_the_eclipse_bridge_of_the_sample_case_ends_at_the_truths_minimum(monkeypatch):
+    # truth: the simulator's motion and the minimum single shooting reaches from it
+    # (polished on the raw samples). The whole stage on the sample case: each side of
+    # its 25-minute eclipse fitted alone, the two carried across and combined, the
+    # shooting (nodes 240 s apart, fewer weights and evaluations than the default, to
+    # keep it short: this motion is regular). Its minimum is at the noise floor and, polished,
+    # ends within 1e-3 of each sigma at that minimum
+    monkeypatch.setattr(solar, "BRIDGE_NODE_S", 240.0)
+    monkeypatch.setattr(shooting, "HOLD_WEIGHTS", (1e-2, 1.0))
+    monkeypatch.setattr(shooting, "JOIN_WEIGHTS", (1e-2, 1.0, 1e2, 1e4, 1e6))
+    monkeypatch.setattr(shooting, "JOIN_NFEV", 15)
+    problem, sim = short_problem(4080.0)
+    pmap = problem.pmap
+    found = solar.bridged_minimum(problem, threading.Event())
+    assert found is not None and found.at_floor
+    assert found.source == "multiple shooting across the gap 1380-2880 s"
+    ref, jac, res = polish(problem, pmap.vector(sim.truth), on="raw", max_nfev=100)
+    sig = np.sqrt(np.diag(covariance(jac, res, pmap.n_free)[0]))
+    end = polish(problem, found.x, on="raw", max_nfev=100)[0]
+    assert np.all(np.abs(wrap_difference(pmap, end - ref)) < 1e-3 * sig)

@@ -155,7 +155,7 @@ def segment_environments(env, t_nodes):
 
 
 def shoot(residuals: Callable, row_node, c, c_bounds, c_scale, dynamics: Callable, env, t_nodes, q_nodes,
-          omega_nodes, first_rate_bounds, cancel=None, nfev=JOIN_NFEV):
+          omega_nodes, first_rate_bounds, cancel=None):
     """Multiple shooting of one motion along the arc.
 
     Parameters
@@ -238,7 +238,7 @@ def shoot(residuals: Callable, row_node, c, c_bounds, c_scale, dynamics: Callabl
 
     def solve(fun, z, jac_sparsity, bounds, x_scale):
         sol = least_squares(fun, z, jac_sparsity=jac_sparsity, bounds=bounds, x_scale=x_scale, method="trf",
-                            max_nfev=nfev, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+                            max_nfev=JOIN_NFEV, xtol=1e-15, ftol=1e-15, gtol=1e-15)
         return sol.x
 
     for w in HOLD_WEIGHTS:
