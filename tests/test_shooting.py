@@ -202,3 +202,26 @@ def test_the_eclipse_bridge_of_the_sample_case_ends_at_the_truths_minimum(monkey
     sig = np.sqrt(np.diag(covariance(jac, res, pmap.n_free)[0]))
     end = polish(problem, found.x, on="raw", max_nfev=100)[0]
     assert np.all(np.abs(wrap_difference(pmap, end - ref)) < 1e-3 * sig)
+
+
+def test_a_set_cancel_ends_the_shooting_at_its_start():
+    # truth: the start itself. With the cancel set, no least-squares pass runs: the
+    # node states and constants come back as given, the mismatch infinite
+    problem, sim = short_problem(600.0)
+    pmap, case = problem.pmap, problem.case
+    x = pmap.vector(sim.truth)
+    constants = [n for n in pmap.free if n not in STATE]
+    ci = [pmap.free.index(n) for n in constants]
+    wi = [pmap.free.index(n) for n in ("wx", "wy", "wz")]
+    t_nodes = np.arange(0.0, 601.0, 300.0)
+    k = np.rint(t_nodes / case.step_s).astype(int)
+    residuals, row_node = shooting_residuals(problem, x, constants, t_nodes)
+    cancel = threading.Event()
+    cancel.set()
+    c, q, w, mismatch = shoot(residuals, row_node, x[ci], (pmap.lower[ci], pmap.upper[ci]), np.ones(len(ci)),
+                              lambda c: motion_args(problem, x), problem.arc.env, t_nodes, sim.q[k], sim.omega_B[k],
+                              (pmap.lower[wi], pmap.upper[wi]), cancel)
+    assert mismatch == math.inf
+    np.testing.assert_array_equal(c, x[ci])
+    np.testing.assert_array_equal(q, sim.q[k])
+    np.testing.assert_array_equal(w, sim.omega_B[k])

@@ -20,6 +20,7 @@ rad) and the rate difference (rad/s).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -185,6 +186,8 @@ def shoot(residuals: Callable, row_node, c, c_bounds, c_scale, dynamics: Callabl
     first_rate_bounds : tuple of ndarray (3,)
         Bounds of the rates at the first node (the case's box at t0).
     cancel : threading.Event, optional
+        Set, it ends the shooting at the next evaluation: the start is
+        returned, its mismatch ``inf``.
 
     Returns
     -------
@@ -208,6 +211,8 @@ def shoot(residuals: Callable, row_node, c, c_bounds, c_scale, dynamics: Callabl
     scale = np.repeat(MISMATCH_SCALE, 3)
 
     def evaluate(cc, dz):
+        if cancel is not None and cancel.is_set():
+            raise _Cancelled    # out of least_squares at once, not at the end of its pass
         qn, wn = offset_state(q0, w0, dz.reshape(m_nodes, 6))
         lam, mu, p, k_a, d_B, magnetic, aero = dynamics(cc)
         q_grid, w_grid = np.empty((len(env.t), 4)), np.empty((len(env.t), 3))
@@ -220,8 +225,7 @@ def shoot(residuals: Callable, row_node, c, c_bounds, c_scale, dynamics: Callabl
         q_grid[-1], w_grid[-1] = qn[-1], wn[-1]
         return residuals(q_grid, w_grid, cc), np.concatenate(gaps)
 
-    r0, g0 = evaluate(c, np.zeros(6 * m_nodes))
-    n_r, n_g = len(r0), len(g0)
+    n_r, n_g = len(np.asarray(row_node)), 6 * (m_nodes - 1)
     sparsity = lil_matrix((n_r + n_g, n_c + 6 * m_nodes), dtype=int)
     sparsity[:, :n_c] = 1
     for i, nodes in enumerate(np.asarray(row_node, dtype=int).reshape(n_r, -1)):
@@ -241,21 +245,23 @@ def shoot(residuals: Callable, row_node, c, c_bounds, c_scale, dynamics: Callabl
                             max_nfev=JOIN_NFEV, xtol=1e-15, ftol=1e-15, gtol=1e-15)
         return sol.x
 
-    for w in HOLD_WEIGHTS:
-        if cancel is not None and cancel.is_set():
-            break
-        dz = solve(lambda v, w=w: np.concatenate(_weighted(evaluate(c, v), w)), dz, sparsity[:, n_c:], (lo, hi),
-                   dz_scale)
     z = np.concatenate([c, dz])
     z_bounds = (np.concatenate([c_bounds[0], lo]), np.concatenate([c_bounds[1], hi]))
-    for w in JOIN_WEIGHTS:
-        if cancel is not None and cancel.is_set():
-            break
-        z = solve(lambda v, w=w: np.concatenate(_weighted(evaluate(v[:n_c], v[n_c:]), w)), z, sparsity, z_bounds,
-                  np.concatenate([c_scale, dz_scale]))
-    c, dz = z[:n_c], z[n_c:]
-    qn, wn = offset_state(q0, w0, dz.reshape(m_nodes, 6))
-    return c, qn, wn, float(np.max(np.abs(evaluate(c, dz)[1])))
+    try:
+        for w in HOLD_WEIGHTS:
+            z[n_c:] = solve(lambda v, w=w: np.concatenate(_weighted(evaluate(c, v), w)), z[n_c:],
+                            sparsity[:, n_c:], (lo, hi), dz_scale)
+        for w in JOIN_WEIGHTS:
+            z = solve(lambda v, w=w: np.concatenate(_weighted(evaluate(v[:n_c], v[n_c:]), w)), z, sparsity,
+                      z_bounds, np.concatenate([c_scale, dz_scale]))
+        mismatch = float(np.max(np.abs(evaluate(z[:n_c], z[n_c:])[1])))
+    except _Cancelled:
+        return c, q0, w0, math.inf
+    return z[:n_c], *offset_state(q0, w0, z[n_c:].reshape(m_nodes, 6)), mismatch
+
+
+class _Cancelled(Exception):
+    pass
 
 
 def _weighted(parts, w):
