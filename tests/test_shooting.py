@@ -5,6 +5,7 @@ information form of two Gaussians."""
 import math
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -120,6 +121,22 @@ def test_two_sided_states_are_the_product_of_the_two_gaussians():
     np.testing.assert_allclose(got[2], 0.0 if smaller == "f" else d[2], atol=1e-12)
 
 
+def shooting_setup(duration_s, node_s):
+    """A stretch of the sample case cut for :func:`shoot`: a namespace of the problem,
+    the simulation, the truth's vector ``x``, the indices ``ci`` of the motion's
+    constants and ``wi`` of the rates, the nodes (times, grid indices) and the data."""
+    problem, sim = short_problem(duration_s)
+    pmap = problem.pmap
+    x = pmap.vector(sim.truth)
+    constants = [n for n in pmap.free if n not in STATE]
+    t_nodes = np.arange(0.0, duration_s + 1.0, node_s)
+    residuals, row_node = shooting_residuals(problem, x, constants, t_nodes)
+    return SimpleNamespace(problem=problem, sim=sim, pmap=pmap, x=x, ci=[pmap.free.index(n) for n in constants],
+                           wi=[pmap.free.index(n) for n in ("wx", "wy", "wz")], t_nodes=t_nodes,
+                           k=np.rint(t_nodes / problem.case.step_s).astype(int), residuals=residuals,
+                           row_node=row_node)
+
+
 def test_multiple_shooting_joins_scattered_nodes_into_the_simulated_motion():
     # truth: the simulator's motion. A 1200 s stretch of the sample case, 7 nodes,
     # each node state thrown off the truth's by 5 deg and 0.05 deg/s, the constants by
@@ -129,28 +146,21 @@ def test_multiple_shooting_joins_scattered_nodes_into_the_simulated_motion():
     # shooting reaches from the truth (scipy least_squares on the initial state). The
     # penalty's last weights stall some chi-square units above that minimum (the
     # problem grows ill-conditioned); method S polishes the shooting's result too
-    problem, sim = short_problem(1200.0)
-    pmap, case = problem.pmap, problem.case
-    x = pmap.vector(sim.truth)
-    constants = [n for n in pmap.free if n not in STATE]
-    ci = [pmap.free.index(n) for n in constants]
-    wi = [pmap.free.index(n) for n in ("wx", "wy", "wz")]
-    t_nodes = np.arange(0.0, 1201.0, 200.0)
-    k = np.rint(t_nodes / case.step_s).astype(int)
+    st = shooting_setup(1200.0, 200.0)
+    problem, sim, pmap, x, ci, wi, t_nodes, k = st.problem, st.sim, st.pmap, st.x, st.ci, st.wi, st.t_nodes, st.k
     rng = np.random.default_rng(3)
     q0, w0 = offset_state(sim.q[k], sim.omega_B[k],
                           np.hstack([rng.normal(0, math.radians(5.0) / math.sqrt(3), (len(k), 3)),
                                      rng.normal(0, math.radians(0.05) / math.sqrt(3), (len(k), 3))]))
     box = pmap.upper[ci] - pmap.lower[ci]
     c0 = np.clip(x[ci] + 0.02 * box * rng.choice([-1, 1], len(ci)), pmap.lower[ci], pmap.upper[ci])
-    residuals, row_node = shooting_residuals(problem, x, constants, t_nodes)
 
     def dynamics(c):
         v = np.array(x)
         v[ci] = c
         return motion_args(problem, v)
 
-    c, q, w, mismatch = shoot(residuals, row_node, c0, (pmap.lower[ci], pmap.upper[ci]), 1e-2 * box, dynamics,
+    c, q, w, mismatch = shoot(st.residuals, st.row_node, c0, (pmap.lower[ci], pmap.upper[ci]), 1e-2 * box, dynamics,
                               problem.arc.env, t_nodes, q0, w0, (pmap.lower[wi], pmap.upper[wi]))
     assert mismatch < 1.0
     xs = np.array(x)
@@ -207,21 +217,14 @@ def test_the_eclipse_bridge_of_the_sample_case_ends_at_the_truths_minimum(monkey
 def test_a_set_cancel_ends_the_shooting_at_its_start():
     # truth: the start itself. With the cancel set, no least-squares pass runs: the
     # node states and constants come back as given, the mismatch infinite
-    problem, sim = short_problem(600.0)
-    pmap, case = problem.pmap, problem.case
-    x = pmap.vector(sim.truth)
-    constants = [n for n in pmap.free if n not in STATE]
-    ci = [pmap.free.index(n) for n in constants]
-    wi = [pmap.free.index(n) for n in ("wx", "wy", "wz")]
-    t_nodes = np.arange(0.0, 601.0, 300.0)
-    k = np.rint(t_nodes / case.step_s).astype(int)
-    residuals, row_node = shooting_residuals(problem, x, constants, t_nodes)
+    st = shooting_setup(600.0, 300.0)
+    pmap, x, ci, wi, k = st.pmap, st.x, st.ci, st.wi, st.k
     cancel = threading.Event()
     cancel.set()
-    c, q, w, mismatch = shoot(residuals, row_node, x[ci], (pmap.lower[ci], pmap.upper[ci]), np.ones(len(ci)),
-                              lambda c: motion_args(problem, x), problem.arc.env, t_nodes, sim.q[k], sim.omega_B[k],
-                              (pmap.lower[wi], pmap.upper[wi]), cancel)
+    c, q, w, mismatch = shoot(st.residuals, st.row_node, x[ci], (pmap.lower[ci], pmap.upper[ci]), np.ones(len(ci)),
+                              lambda c: motion_args(st.problem, x), st.problem.arc.env, st.t_nodes, st.sim.q[k],
+                              st.sim.omega_B[k], (pmap.lower[wi], pmap.upper[wi]), cancel)
     assert mismatch == math.inf
     np.testing.assert_array_equal(c, x[ci])
-    np.testing.assert_array_equal(q, sim.q[k])
-    np.testing.assert_array_equal(w, sim.omega_B[k])
+    np.testing.assert_array_equal(q, st.sim.q[k])
+    np.testing.assert_array_equal(w, st.sim.omega_B[k])
