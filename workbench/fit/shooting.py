@@ -27,6 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
+from scipy.spatial.transform import Rotation
 
 from workbench.core.dynamics import Environment, EnvironmentInterpolant, integrate_batch, rhs
 from workbench.core.frames import quaternion_conjugate, quaternion_multiply
@@ -49,23 +50,18 @@ AGREE_D2 = 22.5
 
 
 def rotation_vector(q):
-    """Rotation vectors (..., 3), rad, of unit quaternions (..., 4), angle in [0, pi]."""
+    """Rotation vectors (..., 3), rad, of unit quaternions (..., 4), angle in [0, pi]
+    (scipy ``Rotation``)."""
     q = np.asarray(q, dtype=float)
-    q = np.where(q[..., :1] < 0, -q, q)
-    v = q[..., 1:]
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, q[..., :1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(s > 1e-15, angle * v / s, 2.0 * v)
+    r = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_rotvec()
+    return r.reshape(*q.shape[:-1], 3)
 
 
 def quaternion_from_rotation_vector(r):
-    """Unit quaternions (..., 4) of rotation vectors (..., 3), rad."""
+    """Unit quaternions (..., 4) of rotation vectors (..., 3), rad (scipy ``Rotation``)."""
     r = np.asarray(r, dtype=float)
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        axis = np.where(angle > 1e-15, r / angle, 0.0)
-    return np.concatenate([np.cos(0.5 * angle), np.sin(0.5 * angle) * axis], axis=-1)
+    q = Rotation.from_rotvec(r.reshape(-1, 3)).as_quat(scalar_first=True)
+    return q.reshape(*r.shape[:-1], 4)
 
 
 def state_offset(q_ref, omega_ref, q, omega_B):
