@@ -48,8 +48,8 @@ def motion_args(problem, x):
 def test_backward_integration_retraces_the_simulated_motion():
     # truth: the simulator's forward motion (the batched fixed-step DOP853 of numba);
     # scipy's adaptive DOP853 carried back from its state at 1200 s must land on it.
-    # 1e-7 rad and 1e-9 rad/s: some hundred times the fixed-step error of the forward
-    # integrator over 1200 s, a thousand times below the shooting's mismatch scale
+    # 1e-7 rad and 1e-9 rad/s: 5e-10 rad and 2e-12 rad/s measured, and a thousand
+    # times below the shooting's mismatch scale (MISMATCH_SCALE)
     problem, sim = short_problem(1200.0)
     x = problem.pmap.vector(sim.truth)
     k = np.arange(0, len(sim.t_grid) - 1, 12)
@@ -65,7 +65,8 @@ def test_propagated_covariance_matches_the_spread_of_propagated_draws():
     # over 900 s; the sample covariance of their states at the nodes against the
     # linearised one. Sampling error of a variance from 2000 draws: 3.2 % (1 sigma);
     # the band 0.85-1.15 is ~4.7 sigma, and the linearisation error is far smaller at
-    # these sizes (0.1 mrad, 0.1 mrad/s-scale rates, 1e-3 in the inertia)
+    # these sizes (0.1 mrad in the angles, 2 urad/s in the rates, 1e-3 in the inertia
+    # ratios)
     problem, sim = short_problem(900.0)
     pmap = problem.pmap
     x = pmap.vector(sim.truth)
