@@ -1231,12 +1231,15 @@ def bridged_minimum(problem, cancel, report=None):
     Returns
     -------
     Minimum or None
-        None when the arc has no such gap, the state at t0 is not free over
-        its whole box, or a stretch alone misses the noise floor.
+        None when the arc has no such gap, the case fits a window of it
+        (``[telemetry] window_s``), the state at t0 is not free over its whole
+        box, or a stretch alone misses the noise floor.
     """
     pmap, case, arc = problem.pmap, problem.case, problem.arc
     gap = lit_gap(problem)
-    if gap is None or not all(n in pmap.free for n in STATE) or not full_attitude_box(pmap):
+    # a fit window would have to be cut into the stretches too: not bridged
+    if gap is None or case.window_s is not None or not all(n in pmap.free for n in STATE) or \
+            not full_attitude_box(pmap):
         return None
     h = float(arc.t[1] - arc.t[0])
     t_first, t_last = h * math.ceil(gap[0] / h - 1e-9), h * math.floor(gap[1] / h + 1e-9)
