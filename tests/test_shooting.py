@@ -229,3 +229,11 @@ def test_a_set_cancel_ends_the_shooting_at_its_start():
     np.testing.assert_array_equal(c, x[ci])
     np.testing.assert_array_equal(q, st.sim.q[k])
     np.testing.assert_array_equal(w, st.sim.omega_B[k])
+
+
+def test_a_windowed_fit_is_not_bridged():
+    # the stretches would have to be cut out of the window too: the stage declines at once
+    case = load_case(SAMPLE).replace(window_s=(0.0, 4080.0))
+    problem = build_problem(case, simulate(case, seed=7, noise_sigma=0.01).telemetry())
+    assert lit_gap(problem) is not None
+    assert solar.bridged_minimum(problem, threading.Event()) is None
