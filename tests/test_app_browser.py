@@ -174,8 +174,9 @@ def test_upload_stream_and_stop_a_run_then_a_run_to_its_end_and_its_result(page,
     assert seen[-1] <= stopped_points < 100_000
     shot(page, "07_stopped")
 
-    # a second run of 600 generations, to its end: its own plot, result table and JSON
-    first_gens = 600
+    # a second run of 120 generations, to its end: its own plot (not the stopped run's
+    # continued: one point per generation), result table and JSON
+    first_gens = 120
     fast_settings(page, **{"Max generations": first_gens})
     t0 = time.monotonic()
     page.get_by_role("button", name="▶ Run fit").click()

@@ -352,15 +352,17 @@ def wait_text(pg, pattern, timeout=120):
     pg.get_by_text(pattern).first.wait_for(timeout=timeout * 1000)
 
 
-def fast_settings(pg, seed):
-    """Type the small fit settings into the 'Fit settings' card."""
+def fast_settings(pg, seed, seed_only=False):
+    """Type the small fit settings into the 'Fit settings' card (``seed_only``: they are
+    there from an earlier call, only the seed changes)."""
     pg.get_by_text("3 · Fit settings").first.click()
-    for label, value in {**FAST, "Seed": seed}.items():
+    for label, value in {**({} if seed_only else FAST), "Seed": seed}.items():
         box = pg.get_by_label(label, exact=True)
         box.fill(str(value))
         box.press("Enter")
-    pg.get_by_label("Strategy", exact=True).select_option("published")
-    pg.get_by_label("Start (method S)", exact=True).select_option("de")     # DE's generations, streamed
+    if not seed_only:
+        pg.get_by_label("Strategy", exact=True).select_option("published")
+        pg.get_by_label("Start (method S)", exact=True).select_option("de")     # DE's generations, streamed
     pg.get_by_text("3 · Fit settings").first.click()
 
 
@@ -372,7 +374,7 @@ def test_a_saved_session_comes_back_after_a_reload(browser, panel_server, tmp_pa
     open_app(pg, panel_server["url"])
     wait_text(pg, re.compile(r"Case aist-like"))
     for k, seed in enumerate((3, 4), start=1):
-        fast_settings(pg, seed)
+        fast_settings(pg, seed, seed_only=k > 1)
         pg.get_by_role("button", name="▶ Run fit").click()
         wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=120)
         # the run is kept (its Runs tab, hidden, names it run B), then the Result tab

@@ -92,7 +92,10 @@ def every_tab_at_1280_and_1920(page):
         heights, own = {}, {}
         for i, name in enumerate(TABS):
             page.get_by_role("tab", name=name).click()
-            time.sleep(1.5)       # let the layout settle for the picture and the measures
+            active_tab(page, name)
+            # the layout settled for the picture and the measures: they read the same twice
+            layout_settled(page, f"() => [document.documentElement.scrollWidth, ({main_height})(), "
+                                 f"({tabs_height})(), ({past_main})().length]")
             shot(page, f"walk_tab{i}_{re.sub(r'[^a-z0-9]+', '_', name.lower())}_{width}")
             # the page fits the window's width: no horizontal scrolling in any tab
             overflow = page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth")
@@ -107,6 +110,19 @@ def every_tab_at_1280_and_1920(page):
         assert min(own.values()) < 0.8 * max(own.values()), own
 
     page.set_viewport_size({"width": 1280, "height": 800})
+
+
+def layout_settled(page, measure, timeout=60):
+    """Wait until ``measure`` (a JS function of the layout) gives the same value twice, 0.3 s apart."""
+    deadline = time.monotonic() + timeout
+    last = page.evaluate(measure)
+    while True:
+        page.wait_for_timeout(300)
+        now = page.evaluate(measure)
+        if now == last:
+            return
+        assert time.monotonic() < deadline, f"the layout did not settle in {timeout} s: {last} then {now}"
+        last = now
 
 
 def run_button(pg):
@@ -155,7 +171,6 @@ def test_run_disables_itself_at_the_click_and_progress_shows_at_once(page):
     print(f"in the page: click -> progress bar drawn {bar_ms:.0f} ms; seen by the test: Run disabled "
           f"{t_disabled:.2f} s, bar {t_bar:.2f} s, first progress text {t_first:.2f} s, first generation "
           f"{t_gen:.2f} s after the double click began")
-    shot(page, "walk_01_running")
     # one fit, no "a fit is running" error from the second click
     assert page.get_by_text("a fit is running").count() == 0
     assert page.get_by_text(re.compile(r"^Problem:")).count() == 0

@@ -25,11 +25,12 @@ import json
 import os
 import re
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
 from helpers import process_environ, served_app
-from test_app_browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, fast_settings, open_app, upload, wait_text
+from test_app_browser import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, fast_settings, upload, wait_text
 
 from workbench.app.serving import allocator_differences, rss_mb
 
@@ -73,13 +74,21 @@ def uploads(tmp_path_factory):
     return write_uploads(tmp_path_factory.mktemp("uploads"))
 
 
-def prepare(browser, url, path, seed):
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-    pg = ctx.new_page()
-    open_app(pg, url)
-    upload(pg, path, re.compile(re.escape(path.name) + r": 69 samples"))
-    fast_settings(pg, start=None, Seed=seed, **SETTINGS)      # the default start: each fit in seconds
-    return ctx, pg
+def prepare(browser, url, paths, seed0):
+    """A page per upload, each with its telemetry and the fit settings typed in (seeds from
+    ``seed0``); the pages load at once, then each is set up in turn."""
+    pages = []
+    for _ in paths:
+        ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+        pg = ctx.new_page()
+        pg.set_default_timeout(90000)
+        pg.goto(url, timeout=120000, wait_until="commit")
+        pages.append((ctx, pg))
+    for i, ((_, pg), path) in enumerate(zip(pages, paths, strict=True)):
+        pg.get_by_role("button", name="▶ Run fit").wait_for(timeout=120000)
+        upload(pg, path, re.compile(re.escape(path.name) + r": 69 samples"))
+        fast_settings(pg, start=None, Seed=seed0 + i, **SETTINGS)      # the default start: each fit in seconds
+    return pages
 
 
 def result_json(pg):
@@ -90,33 +99,47 @@ def result_json(pg):
 
 def run_round(browser, url, uploads, seed0):
     """The pages (one per upload) start their fits at once; returns (pages, start time)."""
-    pages = [prepare(browser, url, path, seed=seed0 + i) for i, path in enumerate(uploads)]
+    pages = prepare(browser, url, uploads, seed0)
     t0 = time.monotonic()
     for _, pg in pages:
         pg.get_by_role("button", name="▶ Run fit").click()
     return pages, t0
 
 
-MEMORY_LINE = re.compile(r"new session: (?P<alive>\d+) app sessions alive; memory: RSS [\d.]+ MB, "
+MEMORY_LINE = re.compile(r"new session: (?P<alive>\d+) app sessions alive; memory: RSS (?P<rss>[\d.]+) MB, "
                          r"malloc used (?P<used>[\d.]+) MB, malloc free (?P<free>[\d.]+) MB")
 
 
+def probe(server, timeout=120):
+    """A probe session, made again until it finds itself the only app session alive; its
+    memory line. The probe is the app's page fetched over HTTP: the server builds the
+    session (no browser connects, so its 1 s lifetime ends it), and the app, on that new
+    session, collects garbage, trims the heap and logs how many app sessions are alive and
+    its memory (``workbench.app.serving.memory_figures``) at that moment. A closed session
+    left alive keeps the count above one, up to the deadline."""
+    url = f"http://127.0.0.1:{server['port']}/recon"
+    deadline = time.monotonic() + timeout
+    while True:
+        # a closed session lasts 1 s unused and is ended by the check every 1 s (and so is
+        # an earlier probe)
+        time.sleep(2.5)
+        before = len(MEMORY_LINE.findall(server["log"].read_text(errors="replace")))
+        with urllib.request.urlopen(url, timeout=120) as r:
+            r.read()
+        lines = list(MEMORY_LINE.finditer(server["log"].read_text(errors="replace")))
+        assert len(lines) > before, "the probe session logged no memory line"
+        if int(lines[-1]["alive"]) == 1 or time.monotonic() > deadline:
+            return lines[-1]
+
+
 def close_and_probe(browser, server, pages):
-    """Close the pages, then open a probe page: the app, on a new session,
-    collects garbage, trims the heap and logs how many app sessions are alive
-    and its memory (``workbench.app.serving.memory_figures``) at that moment.
-    The probe closes in turn, and the server's RSS is read once it is gone
-    (its clean-up trims the heap again)."""
+    """Close the pages, then probe until the probe session is the only one alive: its
+    figures, the server's RSS among them (read by the app with the heap just trimmed,
+    the probe session the only one alive), at that state."""
     for ctx, _ in pages:
         ctx.close()
-    time.sleep(5.0)          # the sessions are cleaned up (1 s lifetime, checked every 1 s)
-    ctx = browser.new_context()
-    pg = ctx.new_page()
-    open_app(pg, server["url"])
-    m = list(MEMORY_LINE.finditer(server["log"].read_text(errors="replace")))[-1]
-    ctx.close()
-    time.sleep(5.0)
-    return {"alive": int(m["alive"]), "rss_mb": rss_mb(server["proc"].pid),
+    m = probe(server)
+    return {"alive": int(m["alive"]), "rss_mb": float(m["rss"]),
             "malloc_used_mb": float(m["used"]), "malloc_free_mb": float(m["free"])}
 
 
@@ -134,7 +157,7 @@ def test_sessions_fit_at_once_each_with_its_own_result_and_the_memory_comes_back
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
             # warm-up: one session alone (compiles, fills caches); its fit time is the reference
-            ctx, pg = prepare(browser, server["url"], uploads[0], seed=1)
+            ((ctx, pg),) = prepare(browser, server["url"], uploads[:1], seed0=1)
             t0 = time.monotonic()
             pg.get_by_role("button", name="▶ Run fit").click()
             wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=300)
@@ -148,9 +171,11 @@ def test_sessions_fit_at_once_each_with_its_own_result_and_the_memory_comes_back
             for i, (_, pg) in enumerate(pages):
                 try:
                     wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=900)
-                finally:
+                except Exception:
+                    # what the page showed instead (only then: a busy page takes long to draw)
                     ARTIFACTS.mkdir(exist_ok=True)
                     pg.screenshot(path=str(ARTIFACTS / f"load_session_{i}.png"))
+                    raise
                 peak_mb = max(peak_mb, rss_mb(pid))
                 docs.append(result_json(pg))
             all_s = time.monotonic() - t0

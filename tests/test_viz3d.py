@@ -743,18 +743,18 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
                 pa.get_by_role("button", name=name).click()
                 _wait_until(pa, lambda before=before, key=key: _changed_fraction(
                     before, _frame_image(el_a, art / f"viz3d_preset_{key}.png")) > 0.01, what=name)
-            pa.wait_for_timeout(1500)
             pa.screenshot(path=str(art / "viz3d_tab_1280x800.png"))
             pa.set_viewport_size({"width": 1920, "height": 1080})
-            pa.wait_for_timeout(2500)
+
+            def beside():      # the legend beside the scene, with room (once the layout follows the window)
+                lb, fbox = legend.bounding_box(), el_a.bounding_box()
+                return lb["x"] >= fbox["x"] + fbox["width"] - 1
+            _wait_until(pa, beside, what="the legend beside the scene at 1920 px")
             pa.screenshot(path=str(art / "viz3d_tab_1920x1080.png"))
-            lb, fbox = legend.bounding_box(), el_a.bounding_box()
-            assert lb["x"] >= fbox["x"] + fbox["width"] - 1, (lb, fbox)      # beside it, with room
             pa.set_viewport_size({"width": 1280, "height": 800})
             # viser's panel opens on request and lists page A's spacecraft
             fa.get_by_role("button", name="Expand panel").click()
             _wait_until(pa, lambda: "spacecraft" in _scene_tree_text(fa), what="A's scene tree")
-            pa.wait_for_timeout(1500)
             pa.screenshot(path=str(art / "viz3d_tab_after_fit.png"))
             # the player moves the attitude the browser draws: the camera and the
             # scene are static, so the iframe's image changes only when the body
@@ -785,8 +785,15 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
                 lines.append(_time_line(pa))
                 return lines[-1] == lines[-2]
             _wait_until(pa, lambda: (pa.wait_for_timeout(1000), stopped())[1], what="the player paused")
-            pa.wait_for_timeout(2000)
-            img2 = _frame_image(el_a, art / "viz3d_t_later.png")
+            # the paused frame drawn: two pictures alike
+            later = [_frame_image(el_a, art / "viz3d_t_later.png")]
+
+            def drawn():
+                pa.wait_for_timeout(1000)
+                later.append(_frame_image(el_a, art / "viz3d_t_later.png"))
+                return _changed_fraction(later[-2], later[-1]) < SETTLED
+            _wait_until(pa, drawn, what="the paused 3-D picture")
+            img2 = later[-1]
             still, moved = _changed_fraction(frames[-2], img1), _changed_fraction(img1, img2)
             assert moved > 2 * SETTLED, (still, moved)
             # page B never received page A's spacecraft
