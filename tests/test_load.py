@@ -132,7 +132,7 @@ def probe(server, timeout=120):
             return lines[-1]
 
 
-def close_and_probe(browser, server, pages):
+def close_and_probe(server, pages):
     """Close the pages, then probe until the probe session is the only one alive: its
     figures, the server's RSS among them (read by the app with the heap just trimmed,
     the probe session the only one alive), at that state."""
@@ -162,7 +162,7 @@ def test_sessions_fit_at_once_each_with_its_own_result_and_the_memory_comes_back
             pg.get_by_role("button", name="▶ Run fit").click()
             wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=300)
             single_s = time.monotonic() - t0
-            warm = close_and_probe(browser, server, [(ctx, pg)])
+            warm = close_and_probe(server, [(ctx, pg)])
 
             # round 1: all at once, each result checked below
             pages, t0 = run_round(browser, server["url"], uploads, seed0=10)
@@ -179,7 +179,7 @@ def test_sessions_fit_at_once_each_with_its_own_result_and_the_memory_comes_back
                 peak_mb = max(peak_mb, rss_mb(pid))
                 docs.append(result_json(pg))
             all_s = time.monotonic() - t0
-            probes = {"warm-up": warm, "round 1": close_and_probe(browser, server, pages)}
+            probes = {"warm-up": warm, "round 1": close_and_probe(server, pages)}
 
             # further rounds: a leak per session would show as growth from round to round
             for k in range(2, N_ROUNDS + 1):
@@ -187,7 +187,7 @@ def test_sessions_fit_at_once_each_with_its_own_result_and_the_memory_comes_back
                 for _, pg in pages:
                     wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=900)
                 peak_mb = max(peak_mb, rss_mb(pid))
-                probes[f"round {k}"] = close_and_probe(browser, server, pages)
+                probes[f"round {k}"] = close_and_probe(server, pages)
         finally:
             browser.close()
     figures = (f"single session fit {single_s:.1f} s; {N_SESSIONS} at once: {all_s:.1f} s in all, "
