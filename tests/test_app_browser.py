@@ -78,15 +78,23 @@ def type_number(pg, label, value):
     box.press("Enter")
 
 
-def fast_settings(pg, start="de", **overrides):
+def set_polish(pg, on):
+    """Tick or untick the local polish in the open 'Fit settings' card (its label wraps no input)."""
+    pg.locator(".bk-Checkbox", has_text="Local polish (least squares)").locator("input[type=checkbox]").set_checked(on)
+
+
+def fast_settings(pg, start="de", polish=None, **overrides):
     """Type the small fit settings into the 'Fit settings' card; ``start``:
-    the method-S start (``"de"``: DE's generations, streamed; None: the default)."""
+    the method-S start (``"de"``: DE's generations, streamed; None: the default);
+    ``polish``: tick or untick the local polish (None: the case's own)."""
     open_card(pg, "3 · Fit settings")
     for label, value in {**FAST, **overrides}.items():
         type_number(pg, label, value)
     pg.get_by_label("Strategy", exact=True).select_option("published")
     if start is not None:
         pg.get_by_label("Start (method S)", exact=True).select_option(start)
+    if polish is not None:
+        set_polish(pg, polish)
     open_card(pg, "3 · Fit settings")  # fold it again
 
 
@@ -219,7 +227,8 @@ def test_bad_files_show_an_error_and_the_page_keeps_working(page, telemetry_csv)
     # edit the parameter table: the upper bound of wx, in deg/s
     cell = page.locator(".tabulator-row").first.locator(".tabulator-cell[tabulator-field=upper]")
     edit_cell(cell, "1.5")
-    fast_settings(page, **{"Max generations": 20})
+    # no local polish: the run only has to end (the page keeps working), not to fit well
+    fast_settings(page, polish=False, **{"Max generations": 20})
     page.get_by_role("button", name="▶ Run fit").click()
     wait_text(page, re.compile(r"Finished after \d+ generations"), timeout=120)
     wait_text(page, "Estimated parameters")
@@ -245,6 +254,8 @@ def test_gnss_demo_in_the_browser_switch_sky_plot_and_fit(page):
     open_card(page, "3 · Fit settings")
     for label, value in {"Population": 30, "Max generations": 20, "Min generations": 0, "Restarts": 1}.items():
         type_number(page, label, value)
+    # no local polish: the result's plots are checked, not the fit's quality
+    set_polish(page, False)
     open_card(page, "3 · Fit settings")
     page.get_by_role("button", name="▶ Run fit").click()
     wait_text(page, re.compile(r"Finished after"), timeout=300)
@@ -261,8 +272,9 @@ def test_birds_sample_fits_to_the_end_and_shows_its_result_residuals_and_sun_fra
     wait_text(page, re.compile(r"Method T · free tumbler"), timeout=60)
     wait_text(page, "The session as read; shaded: the arc the fit sees", timeout=60)
     assert not page.get_by_text("Orbit TLE").first.is_visible()
+    # a small DE: what is checked is the result's layout and its stage count, not the fit's quality
     open_card(page, "3 · Fit settings")
-    for label, value in {"Population": 20, "Max generations": 15, "Restarts": 1}.items():
+    for label, value in {"Population": 10, "Max generations": 4, "Restarts": 1}.items():
         type_number(page, label, value)
     open_card(page, "3 · Fit settings")
     page.get_by_role("button", name="▶ Run fit").click()
@@ -288,7 +300,6 @@ def test_birds_sample_fits_to_the_end_and_shows_its_result_residuals_and_sun_fra
     shot(page, "tumbler_result_1280")
     page.mouse.move(900, 500)
     page.mouse.wheel(0, 900)
-    time.sleep(1.0)           # let the scroll settle for the picture
     shot(page, "tumbler_result_plots_1280")
     page.get_by_role("tab", name="3-D view").click()
     wait_text(page, "Sun frame of the free tumbler", timeout=60)
@@ -299,8 +310,6 @@ def test_birds_sample_fits_to_the_end_and_shows_its_result_residuals_and_sun_fra
     assert page.get_by_text(re.compile(r"^nadir \(toward")).count() == 0
     page.get_by_role("button", name="Sun view").click()
     page.get_by_text("Sun frame of the free tumbler").first.scroll_into_view_if_needed()
-    time.sleep(2.0)           # the scene draws in its iframe: let it settle for the picture
     shot(page, "tumbler_3d_1280")
     page.get_by_text("Legend", exact=True).first.scroll_into_view_if_needed()
-    time.sleep(1.0)
     shot(page, "tumbler_3d_legend_1280")

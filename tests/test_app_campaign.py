@@ -14,7 +14,6 @@ import contextlib
 import io
 import re
 import threading
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -237,17 +236,29 @@ def test_a_case_without_a_study_disables_run_and_says_why(tiny_case):
 # in a browser
 
 
-def _figures_within_width(pg, width):
-    """Every histogram lies inside the page's width (none cut off on the right)."""
-    rights = pg.evaluate("""() => {
+#: The right edges (px) of the histograms on the page.
+_RIGHTS_JS = """() => {
         const out = [];
         function walk(root) { for (const el of root.querySelectorAll('*')) {
             const r = el.classList && el.classList.contains('bk-Figure') ? el.getBoundingClientRect() : null;
             const host = el.getRootNode().host;     // the histograms' grid (a FlexBox)
             if (r && host && host.className.includes('ReactiveHTML')) out.push(Math.round(r.right));
             if (el.shadowRoot) walk(el.shadowRoot); } }
-        walk(document); return out; }""")
+        walk(document); return out; }"""
+
+
+def _figures_within_width(pg, width):
+    """Every histogram lies inside the page's width (none cut off on the right)."""
+    rights = pg.evaluate(_RIGHTS_JS)
     return rights, all(r <= width for r in rights)
+
+
+def _wait_figures(pg, right_beyond=None):
+    """Wait until the 8 histograms are on the page and, with ``right_beyond``, the
+    rightmost reaches past it (the grid stretched to a wider window): a state."""
+    pg.wait_for_function(f"(w) => {{ const out = ({_RIGHTS_JS})(); "
+                         "return out.length >= 8 && (w === null || Math.max(...out) > w); }",
+                         arg=right_beyond, timeout=DEADLINE_S * 1000)
 
 
 def _shot(pg, name):
@@ -260,10 +271,8 @@ def _shot_histograms(pg, name):
     box = pg.get_by_role("button", name="Run campaign").bounding_box()
     pg.mouse.move(box["x"], box["y"] + 300)
     pg.mouse.wheel(0, 3000)
-    time.sleep(1.0)
     _shot(pg, name)
     pg.mouse.wheel(0, -3000)
-    time.sleep(0.5)
 
 
 
@@ -283,7 +292,7 @@ def test_stop_at_once_keeps_the_earlier_rows_on_the_page(browser, panel_server):
         pg.get_by_role("button", name="Run campaign").click()
         pg.get_by_text(re.compile(r"Finished: 2 of 2 runs done")).wait_for(timeout=DEADLINE_S * 1000)
         pg.get_by_text("albedo (2 runs)").wait_for(timeout=60000)
-        time.sleep(1.0)         # the figures drawn
+        _wait_figures(pg)        # the figures drawn
         _shot(pg, "finished_1280")
         rights, inside = _figures_within_width(pg, 1280)
         assert len(rights) == 8 and inside, rights
@@ -305,7 +314,7 @@ def test_stop_at_once_keeps_the_earlier_rows_on_the_page(browser, panel_server):
         df = pd.read_parquet(io.BytesIO(Path(dl.value.path()).read_bytes()))
         assert len(df) == n
         pg.set_viewport_size({"width": 1920, "height": 1080})
-        time.sleep(1.5)         # the grid laid out again
+        _wait_figures(pg, max(rights))      # the grid laid out again, wider
         _shot(pg, "stopped_1920")
         rights, inside = _figures_within_width(pg, 1920)
         assert len(rights) == 8 and inside, rights

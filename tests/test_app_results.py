@@ -466,7 +466,7 @@ def test_result_header_table_and_plots_that_grow_with_the_window(panel_server):
         try:
             pg = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
             open_app(pg, panel_server["url"])
-            fast_settings(pg, **{"Max generations": 10})
+            fast_settings(pg, polish=False, **{"Max generations": 10})  # no polish: the fit's quality is not checked
             pg.get_by_role("button", name="▶ Run fit").click()
             wait_text(pg, re.compile(r"Finished after \d+ generations"), timeout=120)
             wait_text(pg, "fit quality", timeout=90)

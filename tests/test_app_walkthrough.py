@@ -30,6 +30,7 @@ from helpers import active_tab, app_page
 from test_app_browser import (
     fast_settings,
     open_card,
+    set_polish,
     shot,
     type_number,
     wait_text,
@@ -255,6 +256,8 @@ def test_the_dark_theme_switch_keeps_the_session_and_the_plots_follow(page):
     open_card(page, "3 · Fit settings")
     for label, value in {"Population": 30, "Max generations": 15, "Min generations": 0, "Restarts": 1}.items():
         type_number(page, label, value)
+    # no local polish: the session's return is checked, not the fit's quality
+    set_polish(page, False)
     run_button(page).click()
     wait_text(page, re.compile(r"Last run .*Finished"), timeout=180)
     page.get_by_role("button", name="☾ Dark theme").click()
