@@ -671,6 +671,19 @@ def _time_line(pg):
     return pg.get_by_text(TIME_LINE).first.inner_text()
 
 
+def _settled_frames(page, el, first, again, what):
+    """Pictures of the 3-D frame ``el``, one a second after the first, until two are
+    alike (their changed fraction below SETTLED): the list of them."""
+    frames = [_frame_image(el, first)]
+
+    def settled():
+        page.wait_for_timeout(1000)
+        frames.append(_frame_image(el, again))
+        return _changed_fraction(frames[-2], frames[-1]) < SETTLED
+    _wait_until(page, settled, what=what)
+    return frames
+
+
 @pytest.mark.browser
 def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_scenes(panel_server):
     # truth: the browser's own WebGL2 context on viser's canvas inside the
@@ -761,13 +774,8 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
             # turns (and its panels recolour). Control: two frames without a move.
             # Wait for the picture to settle first (the camera preset's move and
             # late textures), so that "still" is rendering noise only.
-            frames = [_frame_image(el_a, art / "viz3d_t0.png")]
-
-            def settled():
-                pa.wait_for_timeout(1000)
-                frames.append(_frame_image(el_a, art / "viz3d_t0_again.png"))
-                return _changed_fraction(frames[-2], frames[-1]) < SETTLED
-            _wait_until(pa, settled, what="a settled 3-D picture")
+            frames = _settled_frames(pa, el_a, art / "viz3d_t0.png", art / "viz3d_t0_again.png",
+                                     "a settled 3-D picture")
             img1 = frames[-1]
             pa.get_by_label("Speed").select_option("10×")
             pa.get_by_role("button", name="▶ Play").click()
@@ -786,14 +794,8 @@ def test_app_3d_tab_webgl2_legend_camera_presets_player_and_separate_session_sce
                 return lines[-1] == lines[-2]
             _wait_until(pa, lambda: (pa.wait_for_timeout(1000), stopped())[1], what="the player paused")
             # the paused frame drawn: two pictures alike
-            later = [_frame_image(el_a, art / "viz3d_t_later.png")]
-
-            def drawn():
-                pa.wait_for_timeout(1000)
-                later.append(_frame_image(el_a, art / "viz3d_t_later.png"))
-                return _changed_fraction(later[-2], later[-1]) < SETTLED
-            _wait_until(pa, drawn, what="the paused 3-D picture")
-            img2 = later[-1]
+            img2 = _settled_frames(pa, el_a, art / "viz3d_t_later.png", art / "viz3d_t_later.png",
+                                   "the paused 3-D picture")[-1]
             still, moved = _changed_fraction(frames[-2], img1), _changed_fraction(img1, img2)
             assert moved > 2 * SETTLED, (still, moved)
             # page B never received page A's spacecraft
