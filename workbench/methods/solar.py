@@ -1253,8 +1253,11 @@ def bridged_minimum(problem, cancel, report=None):
     if head is None or cancel.is_set() or not np.all(np.isfinite(sig_head) & (sig_head > 0)):
         return None
     constants = [n for n in pmap.free if n not in STATE]
-    q_f, w_f = problem.histories(head.x[None, :])
-    rate_max = BRIDGE_RATE_MARGIN * float(np.max(np.abs(w_f[0])))
+    # the fit before the gap carried over the arc, and with its parameters moved one at a
+    # time (the sensitivities its covariance is carried by, below)
+    dx = 1e-3 * sig_head
+    q_m, w_m = problem.histories(np.vstack([head.x, head.x + np.diag(dx)]))
+    rate_max = BRIDGE_RATE_MARGIN * float(np.max(np.abs(w_m[0])))
     parameters = dict(case.parameters)
     for n in pmap.free:
         lo, hi = case.parameters[n].bounds
@@ -1284,9 +1287,7 @@ def bridged_minimum(problem, cancel, report=None):
     t_nodes = h * np.unique(np.rint(np.linspace(0.0, t_end, int(round(t_end / BRIDGE_NODE_S)) + 1) / h))
     k_nodes = np.rint(t_nodes / h).astype(int)
     inside = (t_nodes > t_first) & (t_nodes < t_last)
-    # forward: the fit before the gap and its parameters moved one at a time
-    dx = 1e-3 * sig_head
-    q_m, w_m = problem.histories(np.vstack([head.x, head.x + np.diag(dx)]))
+    # forward: the covariance of the fit before the gap carried to the nodes
     k_in = k_nodes[inside]
     cov_f = propagated_covariances(q_m[0, k_in], w_m[0, k_in], q_m[1:, k_in], w_m[1:, k_in], dx, head.cov)
     # backward: the fit after it, from its state at its first sample
